@@ -1,0 +1,121 @@
+"""The tolerant parser for free (unconstrained) replies: what the paper needed to read GPT-3.5.
+
+It accepts the shapes models actually write: function-call JSON ({"name": ..., "arguments": ...},
+tool_calls), bare arguments ({"throttle": [...]}), `apply_throttle({...})`, `throttles: [a, b, c]`,
+code fences and prose around them. The last valid action in the text wins (a chain of thought
+may quote an example first). Out-of-range numbers are a failure, not clamped, so failure rates
+stay comparable with the paper's.
+"""
+from __future__ import annotations
+
+import json
+import re
+from typing import TYPE_CHECKING, Any, Iterator
+
+from grammars.actions import Action, ParseError
+
+if TYPE_CHECKING:
+    from grammars.formats import ActionFormat
+
+__all__ = ["parse_free"]
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_LIST = re.compile(rf"throttles?\W{{0,3}}\s*[:=]?\s*[\[\(]\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*[\]\)]", re.I)
+_WORDS = {
+    "ft": re.compile(r"\bft\W{0,3}\s*[:=]\s*\W{0,2}(\w+)", re.I),
+    "rt": re.compile(r"\brt\W{0,3}\s*[:=]\s*\W{0,2}(\w+)", re.I),
+    "dt": re.compile(r"\bdt\W{0,3}\s*[:=]\s*\W{0,2}(\w+)", re.I),
+}
+_DECODER = json.JSONDecoder()
+
+
+def _loosen(text: str) -> str:
+    """Common non-JSON spellings: single quotes, Python literals, trailing commas, tuples."""
+    text = re.sub(r"'([^'\n]*)'", r'"\1"', text)
+    text = re.sub(r"\bTrue\b", "true", re.sub(r"\bFalse\b", "false", re.sub(r"\bNone\b", "null", text)))
+    text = re.sub(r",\s*([}\]])", r"\1", text)
+    return re.sub(r"\(\s*(" + _NUM + r"\s*(?:,\s*" + _NUM + r"\s*)+)\)", r"[\1]", text)
+
+
+def _objects(text: str) -> Iterator[tuple[int, dict]]:
+    """Every JSON object in the text (as written, then loosened), with its end position."""
+    for source in (text, _loosen(text)):
+        i = source.find("{")
+        while i != -1:
+            try:
+                obj, end = _DECODER.raw_decode(source, i)
+            except json.JSONDecodeError:
+                obj, end = None, i + 1
+            if isinstance(obj, dict):
+                yield end, obj
+            i = source.find("{", i + 1)
+
+
+def _arguments(obj: Any, fname: str) -> Iterator[Any]:
+    """Argument dicts inside a decoded object: function calls, tool calls, or the bare arguments."""
+    if isinstance(obj, list):
+        for item in obj:
+            yield from _arguments(item, fname)
+        return
+    if not isinstance(obj, dict):
+        return
+    for key in ("tool_calls", "function_call", "function", "call"):
+        if key in obj:
+            yield from _arguments(obj[key], fname)
+    if "arguments" in obj or "parameters" in obj:
+        args = obj.get("arguments", obj.get("parameters"))
+        if isinstance(args, str):
+            try:
+                args = json.loads(args)
+            except json.JSONDecodeError:
+                try:
+                    args = json.loads(_loosen(args))
+                except json.JSONDecodeError:
+                    args = None
+        if isinstance(args, dict):
+            yield args
+    if "throttles" in obj and "throttle" not in obj:
+        yield {**obj, "throttle": obj["throttles"]}
+    if any(k in obj for k in ("throttle", "ft", "rt", "dt")):
+        yield obj
+
+
+def parse_free(fmt: "ActionFormat", text: str) -> Action:
+    """The last valid `fmt` action found in free text, or ParseError saying why there is none."""
+    if not isinstance(text, str) or not text.strip():
+        raise ParseError("empty reply")
+    found: list[tuple[int, Action]] = []
+    reasons: list[str] = []
+    for end, obj in _objects(text):
+        for args in _arguments(obj, fmt.name):
+            try:
+                found.append((end, fmt.from_arguments(args, strict=False)))
+            except ParseError as exc:
+                reasons.append(exc.reason)
+    if fmt.name == "apply_throttle":
+        for m in _LIST.finditer(text):
+            try:
+                found.append((m.end(), fmt.from_arguments({"throttle": [float(g) for g in m.groups()]}, strict=False)))
+            except ParseError as exc:
+                reasons.append(exc.reason)
+    else:
+        words = {k: list(p.finditer(text)) for k, p in _WORDS.items()}
+        if all(words.values()):
+            args = {k: ms[-1].group(1) for k, ms in words.items()}
+            try:
+                found.append((max(ms[-1].end() for ms in words.values()),
+                              fmt.from_arguments(args, strict=False)))
+            except ParseError as exc:
+                reasons.append(exc.reason)
+    if not found:
+        if reasons:
+            raise ParseError(f"{fmt.name} call found but invalid: {reasons[-1]}")
+        what = "throttle list" if fmt.name == "apply_throttle" else "ft/rt/dt values"
+        raise ParseError(f"no {fmt.name} call or {what} found in the reply")
+    end, action = max(found, key=lambda pair: pair[0])
+    if fmt.reasoning and getattr(action, "reasoning", None) is None:
+        from grammars.formats import _clean_reasoning
+
+        prose = _clean_reasoning(re.sub(r"```\w*", " ", text), fmt.reasoning_max_chars)
+        action = type(action)(**{**action.__dict__, "reasoning": prose or None})
+    return action
