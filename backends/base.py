@@ -1,0 +1,107 @@
+"""The backend interface every engine implements, and the two types it hands back."""
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+from grammars import Action, ActionFormat, ParseError
+
+__all__ = ["Backend", "Decision", "BackendError", "MODES", "Message"]
+
+Message = dict[str, str]
+MODES = ("constrained", "free")
+
+
+class BackendError(RuntimeError):
+    """This backend cannot run (missing file, server down, timeout, extra not installed).
+
+    The message is one line naming the cause and the fix; a bad *reply* is never this error
+    (that is a Decision with `error` set).
+    """
+
+
+@dataclass
+class Decision:
+    """One model reply: the text, the action parsed from it (or why not), and what it cost."""
+
+    text: str
+    action: Action | None
+    error: str | None
+    latency_s: float
+    prompt_tokens: int
+    cached_tokens: int
+    completion_tokens: int
+    forced_tokens: int = 0  # of completion_tokens, those appended from the grammar without sampling
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.action is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["action"] = None if self.action is None else asdict(self.action)
+        return d
+
+
+def parse_reply(fmt: ActionFormat, text: str, *, free: bool) -> tuple[Action | None, str | None]:
+    """Parse with the strict parser (constrained) or the tolerant one (free); never raises."""
+    try:
+        return (fmt.parse_free(text) if free else fmt.parse(text)), None
+    except ParseError as exc:
+        return None, exc.reason
+
+
+class Backend(ABC):
+    """An engine that turns chat messages into a Decision for an action format.
+
+    Subclasses set `name` (engine), `model_name`, `mode` and implement `_decide`. `decide`
+    wraps it with timing and the never-raise-for-a-bad-reply rule.
+    """
+
+    name: str = "backend"
+    model_name: str = ""
+    mode: str = "constrained"
+
+    def decide(self, messages: Sequence[Message], action_format: ActionFormat, *,
+               max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = None) -> Decision:
+        """Ask for one action. A reply that does not parse is a Decision with `error` set."""
+        if max_tokens is None:
+            max_tokens = action_format.max_tokens if self.mode != "free" else 256
+        start = time.perf_counter()
+        decision = self._decide(list(messages), action_format, max_tokens=int(max_tokens),
+                                temperature=float(temperature), seed=seed)
+        if decision.latency_s <= 0:
+            decision.latency_s = time.perf_counter() - start
+        return decision
+
+    @abstractmethod
+    def _decide(self, messages: list[Message], fmt: ActionFormat, *, max_tokens: int,
+                temperature: float, seed: int | None) -> Decision: ...
+
+    @abstractmethod
+    def count_tokens(self, text: str) -> int:
+        """Tokens `text` costs in this model's vocabulary (for the agent's context budget)."""
+
+    @property
+    @abstractmethod
+    def context_length(self) -> int:
+        """The context window the backend runs with (tokens)."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """What produced the decisions, for results files: never a secret."""
+
+    def close(self) -> None:
+        """Free the model or connection (idempotent)."""
+
+    def __enter__(self) -> "Backend":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.model_name!r} mode={self.mode}>"
