@@ -1,0 +1,767 @@
+"""The array core shared by the single and the batched environment.
+
+One episode's complete state is a float64 row (layout below); :func:`step_env` advances one row by
+one KSPDG action and :func:`step_many` advances many rows in parallel with the very same code, so
+the two environments agree bit for bit. Everything here is scalar loops compiled by numba.
+
+How a step is simulated
+-----------------------
+The action's throttle is converted once, at the start of the step, into the pursuer's body frame
+(as KSPDG does) and then held. The step is cut into *arcs* at every instant where the forces change
+by schedule: the end of the step, a vessel running dry, the end of an E2 burst. Inside an arc:
+
+* If nobody thrusts, both vessels coast on exact Kepler orbits (``sim.kepler``).
+* Otherwise the joint 12-dimensional state is integrated with the adaptive Dormand-Prince 5(4)
+  method (absolute tolerances 1e-6 m and 1e-9 m/s per step); the pursuer's thrust direction is
+  re-evaluated at every stage since SAS keeps its nose on the evader. A vessel that coasts during
+  such an arc has its end state replaced by the exact Kepler solution.
+
+Over every integration or coast step the relative position is a quintic Hermite polynomial in
+time (position, velocity and acceleration at both ends; error ~1e-8 m over a 10 s coast). On it the
+simulator finds, between step boundaries too, (a) local minima of the distance, refined with an
+exact re-evaluation, which feed the closest-approach metric, and (b) the instants the distance
+crosses the capture distance, E3's evade distance or E2's control range. At such a crossing the
+step is cut, the state re-evaluated exactly there, and the episode ends or the evader switches.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim import constants as C
+from sim._jit import njit, prange
+from sim.evaders import E2, E3, E4, SEGMENT_FIELDS, draw_e2_segments, evader_flow, evader_force
+from sim.frames import axes_scalar, ntw_scalar
+from sim.kepler import kepler_scalar
+
+# ---- state row layout ---------------------------------------------------------------------------
+T = 0  # mission elapsed time [s]
+RP = 1  # pursuer position [1:4], velocity [4:7]; evader position [7:10], velocity [10:13]
+VP = 4
+RE = 7
+VE = 10
+PROP_P = 13  # pursuer propellant [kg]
+PROP_E = 14  # evader propellant [kg]
+CA_D = 15  # closest approach so far: distance [m], time [s], relative speed [m/s], pursuer fuel [kg]
+CA_T = 16
+CA_V = 17
+CA_F = 18
+DONE = 19  # 0 running, 1 captured, 2 timed out
+E3_ON = 20  # E3 currently evading
+E2_ACTIVE = 21  # E2 burst running (1) or waiting for the pursuer to come in range (0)
+E2_REM = 22  # time left in the current burst [s]
+E2_TF = 23  # current burst throttle: forward, right, up
+E2_TR = 24
+E2_TU = 25
+E2_PTR = 26  # next unread row of the burst buffer
+E2_N = 27  # rows filled in the burst buffer
+E2_COVER = 28  # seconds of bursts drawn but not started
+H_PREV = 29  # last step size proposed by the integrator [s]
+PROP0_P = 30  # propellant at reset [kg], for fuel usage
+PROP0_E = 31
+NSTATE = 32
+
+# ---- parameter vector layout --------------------------------------------------------------------
+P_MU = 0
+P_CAPTURE = 1  # <= 0 disables capture
+P_TIMEOUT = 2
+P_EVADE = 3
+P_RANGE = 4
+P_ETHR = 5  # E3 / E4 throttle
+P_POLICY = 6
+P_DRY = 7
+P_FF = 8  # max thrust forward, reverse, right, left, down, up [N]
+P_FB = 9
+P_FR = 10
+P_FL = 11
+P_FD = 12
+P_FU = 13
+P_VEX = 14  # exhaust velocity g0 * Isp [m/s]
+P_ATOL_R = 15
+P_ATOL_V = 16
+P_HMAX = 17
+P_KG_UNIT = 18
+NPARAM = 19
+
+# ---- command vector: burn_vec x, y, z, duration, ref_frame, vec_type -----------------------------
+NCMD = 6
+# ---- info vector ---------------------------------------------------------------------------------
+INFO_KEYS = (
+    "closest_approach",
+    "closest_approach_time",
+    "closest_approach_speed",
+    "closest_approach_pursuer_fuel_usage",
+    "pursuer_fuel_usage",
+    "evader_fuel_usage",
+    "weighted_score",
+)
+NINFO = 7
+NOBS = 15
+
+EV_NONE = 0
+EV_CAPTURE = 1
+EV_E3 = 2
+EV_E2 = 3
+
+# ---- arc context ---------------------------------------------------------------------------------
+X_FF = 0  # pursuer body-axis forces [N]: forward, right, down
+X_FR = 1
+X_FD = 2
+X_MP0 = 3  # pursuer mass at the arc start [kg]
+X_MDP = 4  # its mass flow [kg/s]
+X_PON = 5
+X_EON = 6
+X_POL = 7
+X_ETF = 8
+X_ETR = 9
+X_ETU = 10
+X_ETHR = 11
+X_ME0 = 12
+X_MDE = 13
+NCTX = 14
+
+# Dormand-Prince 5(4) tableau
+C2, C3, C4, C5 = 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0
+A21 = 1.0 / 5.0
+A31, A32 = 3.0 / 40.0, 9.0 / 40.0
+A41, A42, A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+A51, A52, A53, A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0
+A61, A62, A63, A64, A65 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0
+B1, B3, B4, B5, B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
+E1_, E3_, E4_, E5_, E6_, E7_ = (
+    71.0 / 57600.0,
+    -71.0 / 16695.0,
+    71.0 / 1920.0,
+    -17253.0 / 339200.0,
+    22.0 / 525.0,
+    -1.0 / 40.0,
+)
+
+
+def make_params(
+    policy: int,
+    *,
+    capture_dist: float | None = C.CAPTURE_DIST,
+    episode_timeout: float = C.EPISODE_TIMEOUT,
+    evade_dist: float = C.EVADE_DIST,
+    control_range: float = C.CONTROL_RANGE,
+    evader_throttle: float = 0.0,
+    atol_pos: float = 1e-6,
+    atol_vel: float = 1e-9,
+    max_step: float = C.MAX_STEP_DURATION,
+) -> NDArray[np.float64]:
+    """The parameter vector of an episode (vehicle, scenario options and integrator tolerances)."""
+    p = np.zeros(NPARAM)
+    p[P_MU] = C.MU_KERBIN
+    p[P_CAPTURE] = -1.0 if capture_dist is None else capture_dist
+    p[P_TIMEOUT] = episode_timeout
+    p[P_EVADE] = evade_dist
+    p[P_RANGE] = control_range
+    p[P_ETHR] = evader_throttle
+    p[P_POLICY] = policy
+    p[P_DRY] = C.DRY_MASS
+    p[P_FF], p[P_FB] = C.THRUST_FORWARD, C.THRUST_REVERSE
+    p[P_FR], p[P_FL] = C.THRUST_RIGHT, C.THRUST_LEFT
+    p[P_FD], p[P_FU] = C.THRUST_DOWN, C.THRUST_UP
+    p[P_VEX] = C.EXHAUST_VELOCITY
+    p[P_ATOL_R] = atol_pos
+    p[P_ATOL_V] = atol_vel
+    p[P_HMAX] = max_step
+    p[P_KG_UNIT] = C.KG_PER_UNIT
+    return p
+
+
+# ---------------------------------------------------------------------------------------------
+# Equations of motion and one Dormand-Prince step
+# ---------------------------------------------------------------------------------------------
+
+
+@njit
+def _rhs(tau: float, y: NDArray, out: NDArray, x: NDArray, P: NDArray) -> None:
+    """d/dt of [r_p, v_p, r_e, v_e] at arc-local time ``tau``: gravity plus RCS thrust / mass."""
+    mu = P[P_MU]
+    rpx, rpy, rpz = y[0], y[1], y[2]
+    vpx, vpy, vpz = y[3], y[4], y[5]
+    rex, rey, rez = y[6], y[7], y[8]
+    vex, vey, vez = y[9], y[10], y[11]
+    r2 = rpx * rpx + rpy * rpy + rpz * rpz
+    k = -mu / (r2 * math.sqrt(r2))
+    apx, apy, apz = k * rpx, k * rpy, k * rpz
+    r2 = rex * rex + rey * rey + rez * rez
+    k = -mu / (r2 * math.sqrt(r2))
+    aex, aey, aez = k * rex, k * rey, k * rez
+    if x[X_PON] != 0.0:
+        a = axes_scalar(rpx, rpy, rpz, vpx, vpy, vpz, rex - rpx, rey - rpy, rez - rpz)
+        im = 1.0 / (x[X_MP0] - x[X_MDP] * tau)
+        ff, fr, fd = x[X_FF] * im, x[X_FR] * im, x[X_FD] * im
+        apx += ff * a[0] + fr * a[3] + fd * a[6]
+        apy += ff * a[1] + fr * a[4] + fd * a[7]
+        apz += ff * a[2] + fr * a[5] + fd * a[8]
+    if x[X_EON] != 0.0:
+        f = evader_force(
+            int(x[X_POL]), rex, rey, rez, vex, vey, vez, x[X_ETF], x[X_ETR], x[X_ETU], x[X_ETHR],
+            P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD],
+        )
+        im = 1.0 / (x[X_ME0] - x[X_MDE] * tau)
+        aex += f[0] * im
+        aey += f[1] * im
+        aez += f[2] * im
+    out[0], out[1], out[2] = vpx, vpy, vpz
+    out[3], out[4], out[5] = apx, apy, apz
+    out[6], out[7], out[8] = vex, vey, vez
+    out[9], out[10], out[11] = aex, aey, aez
+
+
+@njit
+def _dopri(y0: NDArray, tau: float, h: float, K: NDArray, yt: NDArray, y1: NDArray, x: NDArray, P: NDArray) -> float:
+    """One Dormand-Prince 5(4) step of size h from y0 into y1; returns the scaled error (<= 1 ok).
+
+    K[0] holds f(y0) and K[6] f(y1) afterwards (the end accelerations for the interpolant).
+    """
+    _rhs(tau, y0, K[0], x, P)
+    for i in range(12):
+        yt[i] = y0[i] + h * A21 * K[0, i]
+    _rhs(tau + C2 * h, yt, K[1], x, P)
+    for i in range(12):
+        yt[i] = y0[i] + h * (A31 * K[0, i] + A32 * K[1, i])
+    _rhs(tau + C3 * h, yt, K[2], x, P)
+    for i in range(12):
+        yt[i] = y0[i] + h * (A41 * K[0, i] + A42 * K[1, i] + A43 * K[2, i])
+    _rhs(tau + C4 * h, yt, K[3], x, P)
+    for i in range(12):
+        yt[i] = y0[i] + h * (A51 * K[0, i] + A52 * K[1, i] + A53 * K[2, i] + A54 * K[3, i])
+    _rhs(tau + C5 * h, yt, K[4], x, P)
+    for i in range(12):
+        yt[i] = y0[i] + h * (A61 * K[0, i] + A62 * K[1, i] + A63 * K[2, i] + A64 * K[3, i] + A65 * K[4, i])
+    _rhs(tau + h, yt, K[5], x, P)
+    for i in range(12):
+        y1[i] = y0[i] + h * (B1 * K[0, i] + B3 * K[2, i] + B4 * K[3, i] + B5 * K[4, i] + B6 * K[5, i])
+    _rhs(tau + h, y1, K[6], x, P)
+    err = 0.0
+    for i in range(12):
+        e = h * (E1_ * K[0, i] + E3_ * K[2, i] + E4_ * K[3, i] + E5_ * K[4, i] + E6_ * K[5, i] + E7_ * K[6, i])
+        # positions are components 0-2 and 6-8, velocities 3-5 and 9-11
+        sc = P[P_ATOL_R] if (i % 6) < 3 else P[P_ATOL_V]
+        e = abs(e) / sc
+        if e > err:
+            err = e
+    return err
+
+
+@njit
+def _kepler_into(y0: NDArray, h: float, y1: NDArray, off: int, mu: float) -> None:
+    s = kepler_scalar(y0[off], y0[off + 1], y0[off + 2], y0[off + 3], y0[off + 4], y0[off + 5], h, mu)
+    for i in range(6):
+        y1[off + i] = s[i]
+
+
+@njit
+def _gravity(y: NDArray, off: int, mu: float) -> tuple[float, float, float]:
+    x, yy, z = y[off], y[off + 1], y[off + 2]
+    r2 = x * x + yy * yy + z * z
+    k = -mu / (r2 * math.sqrt(r2))
+    return k * x, k * yy, k * z
+
+
+@njit
+def _exact(y0: NDArray, tau: float, h: float, coast: bool, x: NDArray, P: NDArray, K: NDArray, yt: NDArray, out: NDArray) -> None:
+    """State ``h`` after y0 (a cut inside the current step): Kepler when coasting, else one DP step."""
+    if h <= 0.0:
+        for i in range(12):
+            out[i] = y0[i]
+        return
+    if coast:
+        _kepler_into(y0, h, out, 0, P[P_MU])
+        _kepler_into(y0, h, out, 6, P[P_MU])
+        return
+    _dopri(y0, tau, h, K, yt, out, x, P)
+    if x[X_PON] == 0.0:
+        _kepler_into(y0, h, out, 0, P[P_MU])
+    if x[X_EON] == 0.0:
+        _kepler_into(y0, h, out, 6, P[P_MU])
+
+
+# ---------------------------------------------------------------------------------------------
+# Relative motion over one step: quintic Hermite interpolant, minima and threshold crossings
+# ---------------------------------------------------------------------------------------------
+
+
+@njit
+def _hermite(p0: NDArray, v0: NDArray, a0: NDArray, p1: NDArray, v1: NDArray, a1: NDArray, h: float, c: NDArray) -> None:
+    """Monomial coefficients c[k, 0..5] of the quintic matching p, v, a at tau = 0 and tau = h."""
+    for k in range(3):
+        dp = p1[k] - p0[k] - v0[k] * h - 0.5 * a0[k] * h * h
+        dv = (v1[k] - v0[k] - a0[k] * h) * h
+        da = (a1[k] - a0[k]) * h * h
+        c[k, 0] = p0[k]
+        c[k, 1] = v0[k]
+        c[k, 2] = 0.5 * a0[k]
+        c[k, 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / (h * h * h)
+        c[k, 4] = (-15.0 * dp + 7.0 * dv - da) / (h * h * h * h)
+        c[k, 5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (h * h * h * h * h)
+
+
+@njit
+def _dist2(c: NDArray, t: float) -> float:
+    s = 0.0
+    for k in range(3):
+        p = ((((c[k, 5] * t + c[k, 4]) * t + c[k, 3]) * t + c[k, 2]) * t + c[k, 1]) * t + c[k, 0]
+        s += p * p
+    return s
+
+
+@njit
+def _radial(c: NDArray, t: float) -> float:
+    """p . p' (half the derivative of the squared distance)."""
+    s = 0.0
+    for k in range(3):
+        p = ((((c[k, 5] * t + c[k, 4]) * t + c[k, 3]) * t + c[k, 2]) * t + c[k, 1]) * t + c[k, 0]
+        dp = (((5.0 * c[k, 5] * t + 4.0 * c[k, 4]) * t + 3.0 * c[k, 3]) * t + 2.0 * c[k, 2]) * t + c[k, 1]
+        s += p * dp
+    return s
+
+
+@njit
+def _root(c: NDArray, a: float, b: float, fa: float, fb: float, mode: int, level: float) -> float:
+    """Illinois (modified regula falsi) root in [a, b] of p.p' (mode 0) or |p|^2 - level (mode 1)."""
+    if fa == 0.0:
+        return a
+    if fb == 0.0:
+        return b
+    tol = 1e-12 * (b - a) + 1e-13
+    for _ in range(80):
+        m = b - fb * (b - a) / (fb - fa)
+        if not (m > min(a, b) and m < max(a, b)):
+            m = 0.5 * (a + b)
+        fm = _radial(c, m) if mode == 0 else _dist2(c, m) - level
+        if fm == 0.0:
+            return m
+        if (fm > 0.0) == (fb > 0.0):
+            fa *= 0.5
+        else:
+            a, fa = b, fb
+        b, fb = m, fm
+        if abs(b - a) <= tol:
+            break
+    return b
+
+
+@njit
+def _minimum(c: NDArray, h: float, d0sq: float, d1sq: float, s0: float, s1: float) -> tuple[float, float]:
+    """(tau, distance^2) of the smallest distance over [0, h], endpoints included.
+
+    Local minima are where p.p' changes sign from - to +; p.p' is sampled at quarter steps so a
+    minimum-maximum pair inside one step is not missed.
+    """
+    if d0sq <= d1sq:
+        best_t, best = 0.0, d0sq
+    else:
+        best_t, best = h, d1sq
+    ta, sa = 0.0, s0
+    for j in range(1, 5):
+        tb = h * j / 4.0
+        sb = s1 if j == 4 else _radial(c, tb)
+        if sa < 0.0 and sb >= 0.0:
+            tm = _root(c, ta, tb, sa, sb, 0, 0.0)
+            dm = _dist2(c, tm)
+            if dm < best:
+                best_t, best = tm, dm
+        ta, sa = tb, sb
+    return best_t, best
+
+
+@njit
+def _crossing(c: NDArray, h: float, d0sq: float, d1sq: float, tmin: float, dminsq: float, level: float, inward: bool) -> float:
+    """First tau in [0, h] where the distance crosses sqrt(level) inward (or outward); -1 if none.
+
+    A state already on the far side at tau = 0 counts as crossing at 0, which makes the switching
+    robust to the rounding of the previous cut.
+    """
+    if inward:
+        if d0sq < level:
+            return 0.0
+        if dminsq < level:
+            return _root(c, 0.0, tmin, d0sq - level, dminsq - level, 1, level)
+        return -1.0
+    if d0sq > level:
+        return 0.0
+    if d1sq > level:
+        return _root(c, tmin, h, dminsq - level, d1sq - level, 1, level)
+    return -1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Arcs, events, steps
+# ---------------------------------------------------------------------------------------------
+
+
+@njit
+def _record(S: NDArray, y: NDArray, t: float, fuel: float) -> None:
+    """Update the closest approach with the state y at time t if it is closer."""
+    dx, dy, dz = y[6] - y[0], y[7] - y[1], y[8] - y[2]
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if d < S[CA_D]:
+        ux, uy, uz = y[9] - y[3], y[10] - y[4], y[11] - y[5]
+        S[CA_D] = d
+        S[CA_T] = t
+        S[CA_V] = math.sqrt(ux * ux + uy * uy + uz * uz)
+        S[CA_F] = fuel
+
+
+@njit
+def _arc(S: NDArray, P: NDArray, x: NDArray, t_stop: float, w_cap: float, w_e3: float, e3_in: bool, w_e2: float,
+         K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray) -> int:
+    """Advance S to ``t_stop`` with fixed forces, stopping early at the first distance event.
+
+    ``w_*`` are the watched squared distances (negative: not watched). Returns the event code.
+    """
+    mu = P[P_MU]
+    coast = x[X_PON] == 0.0 and x[X_EON] == 0.0
+    for i in range(12):
+        y0[i] = S[1 + i]
+    tau = 0.0
+    t = S[T]
+    prop0 = S[PROP_P]
+    mdot = x[X_MDP]
+    p0 = W[0]
+    v0 = W[1]
+    a0 = W[2]
+    p1 = W[3]
+    v1 = W[4]
+    a1 = W[5]
+    while True:
+        rem = t_stop - t
+        if rem <= 0.0:
+            return EV_NONE
+        hmax = P[P_HMAX]
+        if coast:
+            h = rem
+            _kepler_into(y0, h, y1, 0, mu)
+            _kepler_into(y0, h, y1, 6, mu)
+            g = _gravity(y0, 0, mu)
+            ge = _gravity(y0, 6, mu)
+            for k in range(3):
+                a0[k] = ge[k] - g[k]
+            g = _gravity(y1, 0, mu)
+            ge = _gravity(y1, 6, mu)
+            for k in range(3):
+                a1[k] = ge[k] - g[k]
+        else:
+            h_old = S[H_PREV]
+            h = min(h_old, rem)
+            clipped = h == rem
+            if rem - h < 1e-3 * h:
+                h = rem
+                clipped = True
+            while True:
+                err = _dopri(y0, tau, h, K, yt, y1, x, P)
+                if err <= 1.0 or h < 1e-7:
+                    break
+                h *= max(0.2, 0.9 * err ** -0.2)
+                clipped = False
+            fac = 5.0 if err < 1e-10 else min(5.0, max(0.2, 0.9 * err ** -0.2))
+            prop = min(h * fac, hmax)
+            if clipped and prop >= h:
+                prop = max(prop, h_old)
+            S[H_PREV] = min(prop, hmax)
+            if x[X_PON] == 0.0:
+                _kepler_into(y0, h, y1, 0, mu)
+            if x[X_EON] == 0.0:
+                _kepler_into(y0, h, y1, 6, mu)
+            for k in range(3):
+                a0[k] = K[0, 9 + k] - K[0, 3 + k]
+                a1[k] = K[6, 9 + k] - K[6, 3 + k]
+        for k in range(3):
+            p0[k] = y0[6 + k] - y0[k]
+            v0[k] = y0[9 + k] - y0[3 + k]
+            p1[k] = y1[6 + k] - y1[k]
+            v1[k] = y1[9 + k] - y1[3 + k]
+        _hermite(p0, v0, a0, p1, v1, a1, h, c)
+        d0sq = p0[0] * p0[0] + p0[1] * p0[1] + p0[2] * p0[2]
+        d1sq = p1[0] * p1[0] + p1[1] * p1[1] + p1[2] * p1[2]
+        s0 = p0[0] * v0[0] + p0[1] * v0[1] + p0[2] * v0[2]
+        s1 = p1[0] * v1[0] + p1[1] * v1[1] + p1[2] * v1[2]
+        tmin, dminsq = _minimum(c, h, d0sq, d1sq, s0, s1)
+        # earliest watched crossing
+        ev = EV_NONE
+        tev = h + 1.0
+        if w_cap > 0.0:
+            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_cap, True)
+            if tc >= 0.0 and tc < tev:
+                ev, tev = EV_CAPTURE, tc
+        if w_e3 > 0.0:
+            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_e3, not e3_in)
+            if tc >= 0.0 and tc < tev:
+                ev, tev = EV_E3, tc
+        if w_e2 > 0.0:
+            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_e2, True)
+            if tc >= 0.0 and tc < tev:
+                ev, tev = EV_E2, tc
+        tcut = tev if ev != EV_NONE else h
+        # an interior minimum before the cut that beats the record: re-evaluate it exactly
+        if tmin > 0.0 and tmin < tcut and dminsq < S[CA_D] * S[CA_D]:
+            _exact(y0, tau, tmin, coast, x, P, K, yt, ye)
+            _record(S, ye, t + tmin, S[PROP0_P] - (prop0 - mdot * (tau + tmin)))
+        if ev != EV_NONE:
+            _exact(y0, tau, tev, coast, x, P, K, yt, y1)
+            t = t + tev
+        else:
+            t = t_stop if h == rem else t + h
+        tau += tcut
+        for i in range(12):
+            S[1 + i] = y1[i]
+            y0[i] = y1[i]
+        S[T] = t
+        _record(S, y1, t, S[PROP0_P] - (prop0 - mdot * tau))
+        if ev != EV_NONE:
+            return ev
+
+
+@njit
+def _dist(S: NDArray) -> float:
+    dx, dy, dz = S[RE] - S[RP], S[RE + 1] - S[RP + 1], S[RE + 2] - S[RP + 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit
+def _e2_start(S: NDArray, buf: NDArray) -> None:
+    """Start the next E2 burst from the buffer (the Python side keeps the buffer topped up)."""
+    k = int(S[E2_PTR])
+    if k >= int(S[E2_N]):
+        S[E2_ACTIVE] = 0.0
+        return
+    S[E2_ACTIVE] = 1.0
+    S[E2_REM] = buf[k, 0]
+    S[E2_TF] = buf[k, 2]
+    S[E2_TR] = buf[k, 3]
+    S[E2_TU] = buf[k, 4]
+    S[E2_PTR] = k + 1
+    S[E2_COVER] -= buf[k, 0]
+
+
+@njit
+def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, buf: NDArray) -> None:
+    """Run the world from S[T] to t_end holding the pursuer's body-frame forces ``fb``."""
+    K = np.empty((7, 12))
+    y0 = np.empty(12)
+    y1 = np.empty(12)
+    yt = np.empty(12)
+    ye = np.empty(12)
+    c = np.empty((3, 6))
+    W = np.empty((6, 3))
+    x = np.zeros(NCTX)
+    pol = int(P[P_POLICY])
+    vex = P[P_VEX]
+    guard = 0
+    while S[T] < t_end and S[DONE] == 0.0 and guard < 1_000_000:
+        guard += 1
+        t0 = S[T]
+        p_on = mdot_cmd > 0.0 and S[PROP_P] > 0.0
+        e_on = False
+        etf = etr = etu = 0.0
+        mdot_e = 0.0
+        if S[PROP_E] > 0.0:
+            if pol == E2 and S[E2_ACTIVE] == 1.0:
+                etf, etr, etu = S[E2_TF], S[E2_TR], S[E2_TU]
+                mdot_e = evader_flow(pol, etf, etr, etu, 0.0, P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD], vex)
+            elif (pol == E3 and S[E3_ON] == 1.0) or pol == E4:
+                mdot_e = evader_flow(pol, 0.0, 0.0, 0.0, P[P_ETHR], P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD], vex)
+            e_on = mdot_e > 0.0
+        t_stop = t_end
+        t_dry_p = t0 + S[PROP_P] / mdot_cmd if p_on else np.inf
+        t_dry_e = t0 + S[PROP_E] / mdot_e if e_on else np.inf
+        e2_run = pol == E2 and S[E2_ACTIVE] == 1.0
+        t_burst = t0 + S[E2_REM] if e2_run else np.inf
+        t_stop = min(t_stop, t_dry_p, t_dry_e, t_burst)
+        x[X_FF], x[X_FR], x[X_FD] = fb[0], fb[1], fb[2]
+        x[X_MP0] = P[P_DRY] + S[PROP_P]
+        x[X_MDP] = mdot_cmd if p_on else 0.0
+        x[X_PON] = 1.0 if p_on else 0.0
+        x[X_EON] = 1.0 if e_on else 0.0
+        x[X_POL] = pol
+        x[X_ETF], x[X_ETR], x[X_ETU] = etf, etr, etu
+        x[X_ETHR] = P[P_ETHR]
+        x[X_ME0] = P[P_DRY] + S[PROP_E]
+        x[X_MDE] = mdot_e
+        w_cap = P[P_CAPTURE] * P[P_CAPTURE] if P[P_CAPTURE] > 0.0 else -1.0
+        w_e3 = -1.0
+        if pol == E3 and P[P_ETHR] > 0.0:
+            d3 = min(P[P_EVADE], P[P_RANGE])
+            w_e3 = d3 * d3
+        w_e2 = -1.0
+        if pol == E2 and S[E2_ACTIVE] == 0.0 and S[E2_PTR] < S[E2_N]:
+            w_e2 = P[P_RANGE] * P[P_RANGE]
+        ev = _arc(S, P, x, t_stop, w_cap, w_e3, S[E3_ON] == 1.0, w_e2, K, y0, y1, yt, ye, c, W)
+        t1 = S[T]
+        el = t1 - t0
+        if p_on:
+            S[PROP_P] = 0.0 if t1 >= t_dry_p else max(0.0, S[PROP_P] - mdot_cmd * el)
+        if e_on:
+            S[PROP_E] = 0.0 if t1 >= t_dry_e else max(0.0, S[PROP_E] - mdot_e * el)
+        if e2_run:
+            if t1 >= t_burst:
+                S[E2_REM] = 0.0
+                if _dist(S) < P[P_RANGE]:
+                    _e2_start(S, buf)
+                else:
+                    S[E2_ACTIVE] = 0.0
+            else:
+                S[E2_REM] = t_burst - t1
+        if ev == EV_CAPTURE:
+            S[DONE] = 1.0
+        elif ev == EV_E3:
+            S[E3_ON] = 1.0 - S[E3_ON]
+        elif ev == EV_E2:
+            _e2_start(S, buf)
+
+
+@njit
+def _axis_throttle_force(t: float, f_pos: float, f_neg: float) -> float:
+    return t * (f_pos if t >= 0.0 else f_neg)
+
+
+@njit
+def write_outputs(S: NDArray, P: NDArray, obs: NDArray, info: NDArray) -> None:
+    """Fill the 15-float observation and the 7 info metrics (INFO_KEYS order) from a state row."""
+    obs[0] = S[T]
+    obs[1] = P[P_DRY] + S[PROP_P]
+    obs[2] = S[PROP_P] / P[P_KG_UNIT]
+    for i in range(12):
+        obs[3 + i] = S[1 + i]
+    info[0] = S[CA_D]
+    info[1] = S[CA_T]
+    info[2] = S[CA_V]
+    info[3] = S[CA_F]
+    info[4] = S[PROP0_P] - S[PROP_P]
+    info[5] = S[PROP0_E] - S[PROP_E]
+    f = max(S[CA_F], 0.0)
+    info[6] = (0.1 * S[CA_D]) ** 2.0 + (0.5 * S[CA_V]) ** 1.5 + (0.1 * f) ** 1.25 + (0.01 * S[CA_T]) ** 1.0
+
+
+@njit
+def body_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float, float]:
+    """The action's vector as pursuer body-frame throttle (converted at the step start, clipped)."""
+    x, y, z = cmd[0], cmd[1], cmd[2]
+    ref = int(cmd[4])
+    if ref != 0:
+        if ref == 2:
+            n = ntw_scalar(S[RP], S[RP + 1], S[RP + 2], S[VP], S[VP + 1], S[VP + 2])
+            x, y, z = (
+                x * n[0] + y * n[3] + z * n[6],
+                x * n[1] + y * n[4] + z * n[7],
+                x * n[2] + y * n[5] + z * n[8],
+            )
+        a = axes_scalar(
+            S[RP], S[RP + 1], S[RP + 2], S[VP], S[VP + 1], S[VP + 2],
+            S[RE] - S[RP], S[RE + 1] - S[RP + 1], S[RE + 2] - S[RP + 2],
+        )
+        x, y, z = (
+            a[0] * x + a[1] * y + a[2] * z,
+            a[3] * x + a[4] * y + a[5] * z,
+            a[6] * x + a[7] * y + a[8] * z,
+        )
+    if int(cmd[5]) == 1:  # thrust in newtons: divide by the max thrust of the axis direction used
+        x = x / (P[P_FF] if x >= 0.0 else P[P_FB])
+        y = y / (P[P_FR] if y >= 0.0 else P[P_FL])
+        z = z / (P[P_FD] if z >= 0.0 else P[P_FU])
+    return min(1.0, max(-1.0, x)), min(1.0, max(-1.0, y)), min(1.0, max(-1.0, z))
+
+
+@njit
+def step_env(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray) -> None:
+    """Apply one (already validated) command to the state row S in place, then write obs and info."""
+    if S[DONE] == 0.0:
+        tf, tr, td = body_throttle(S, P, cmd)
+        ff = _axis_throttle_force(tf, P[P_FF], P[P_FB])
+        fr = _axis_throttle_force(tr, P[P_FR], P[P_FL])
+        fd = _axis_throttle_force(td, P[P_FD], P[P_FU])
+        mdot = (abs(ff) + abs(fr) + abs(fd)) / P[P_VEX]
+        timeout = P[P_TIMEOUT]
+        t_end = S[T] + cmd[3]
+        if t_end >= timeout - 1e-9:
+            t_end = timeout
+        _advance(S, P, (ff, fr, fd), mdot, t_end, buf)
+        if S[DONE] == 0.0 and S[T] >= timeout - 1e-9:
+            S[DONE] = 2.0
+    write_outputs(S, P, obs, info)
+
+
+@njit(parallel=True)
+def step_many(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, live: NDArray, obs: NDArray, info: NDArray) -> None:
+    """step_env on every row i with live[i] (others only report), in parallel over rows."""
+    for i in prange(S.shape[0]):
+        if live[i]:
+            step_env(S[i], P, cmd[i], buf[i], obs[i], info[i])
+        else:
+            write_outputs(S[i], P, obs[i], info[i])
+
+
+@njit
+def reset_env(S: NDArray, P: NDArray, y: NDArray, prop_p: float, prop_e: float, buf: NDArray, obs: NDArray, info: NDArray) -> None:
+    """Initialise the state row S from the 12 numbers [r_p, v_p, r_e, v_e] and the propellants [kg]."""
+    for i in range(NSTATE):
+        S[i] = 0.0
+    for i in range(12):
+        S[1 + i] = y[i]
+    S[PROP_P] = prop_p
+    S[PROP_E] = prop_e
+    S[PROP0_P] = prop_p
+    S[PROP0_E] = prop_e
+    S[H_PREV] = P[P_HMAX]
+    S[CA_D] = np.inf
+    _record(S, y, 0.0, 0.0)
+    d = _dist(S)
+    pol = int(P[P_POLICY])
+    if P[P_CAPTURE] > 0.0 and d < P[P_CAPTURE]:
+        S[DONE] = 1.0
+    if pol == E3 and d < min(P[P_EVADE], P[P_RANGE]):
+        S[E3_ON] = 1.0
+    write_outputs(S, P, obs, info)
+
+
+@njit
+def start_e2_if_in_range(S: NDArray, P: NDArray, buf: NDArray) -> None:
+    """At reset, E2 begins its loop at once when the pursuer is already inside the control range."""
+    if int(P[P_POLICY]) == E2 and S[E2_ACTIVE] == 0.0 and _dist(S) < P[P_RANGE]:
+        _e2_start(S, buf)
+
+
+# ---------------------------------------------------------------------------------------------
+# Python side: the E2 burst buffer
+# ---------------------------------------------------------------------------------------------
+
+E2_BUFFER_ROWS = 128
+E2_CHUNK = 32
+
+
+def new_e2_buffer(rows: int = E2_BUFFER_ROWS) -> NDArray[np.float64]:
+    """An empty burst buffer (rows of duration, fired, throttle forward/right/up)."""
+    return np.zeros((rows, SEGMENT_FIELDS))
+
+
+def ensure_e2_coverage(S: NDArray, buf: NDArray, rng: np.random.Generator, seconds: float) -> NDArray:
+    """Draw bursts until those not yet started cover ``seconds`` + 2 s (one more burst of margin).
+
+    Returns the buffer, reallocated (larger) only if the unread bursts could not fit. Bursts are
+    drawn in fixed blocks so the random stream is consumed the same way by every environment.
+    """
+    while S[E2_COVER] < seconds + 2.0:
+        ptr, n = int(S[E2_PTR]), int(S[E2_N])
+        if n + E2_CHUNK > buf.shape[0]:
+            keep = n - ptr
+            if keep + E2_CHUNK > buf.shape[0]:
+                grown = np.zeros((2 * buf.shape[0] + E2_CHUNK, SEGMENT_FIELDS))
+                grown[:keep] = buf[ptr:n]
+                buf = grown
+            else:
+                buf[:keep] = buf[ptr:n].copy()
+            S[E2_PTR], S[E2_N] = 0.0, float(keep)
+            ptr, n = 0, keep
+        new = draw_e2_segments(rng, E2_CHUNK)
+        buf[n : n + E2_CHUNK] = new
+        S[E2_N] = float(n + E2_CHUNK)
+        S[E2_COVER] += float(new[:, 0].sum())
+    return buf

@@ -1,0 +1,106 @@
+"""The 16 KSPDG ``pe1`` scenarios: evader policy E1..E4 crossed with initial orbits I1..I4.
+
+The elements are the ones in KSPDG's mission saves (``pe1_i{1..4}_init``), at the epoch where each
+episode's mission clock starts; see ``shared/reference/kspdg-pursuit-evasion.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+__all__ = ["Elements", "Scenario", "INITIAL_ORBITS", "EVADER_POLICIES", "SCENARIOS", "gym_id", "lookup"]
+
+
+class Elements(NamedTuple):
+    """Keplerian elements as KSP saves them (SMA m, ECC, INC/LPE/LAN degrees, MNA radians)."""
+
+    sma: float
+    ecc: float
+    inc_deg: float
+    lpe_deg: float
+    lan_deg: float
+    mna: float
+
+
+#: (pursuer, evader, description) per initial-orbit case.
+INITIAL_ORBITS: dict[int, tuple[Elements, Elements, str]] = {
+    1: (
+        Elements(724999.9, 0.034483000636100769, 0.0001, 180.0, 0.0, 2.7743753789701864),
+        Elements(750000.0, 0.0, 0.0001, 180.0, 0.0, 2.7925268031909272),
+        "elliptical pursuer below a circular evader, tangential conjunction at the pursuer's apoapsis",
+    ),
+    2: (
+        Elements(750000.0, 0.0, 1.0, 0.0, 0.0, 0.034906585039886591),
+        Elements(750000.0, 0.0, 0.0001, 0.0, 0.0, 0.034906585039886591),
+        "relatively inclined orbits (1 degree) with an unactuated conjunction",
+    ),
+    3: (
+        Elements(750000.0, 0.0, 0.0, 0.0, 0.0, 5.9306287982767323),
+        Elements(750000.0, 0.0, 0.0001, 0.0, 0.0, 5.9341194567807207),
+        "same circular orbit, about 2.6 km apart (0.2 degree of mean anomaly)",
+    ),
+    4: (
+        Elements(754500.1875, 0.0072900000959634781, 1.0, 355.0, 350.0, 6.1959188445798699),
+        Elements(750000.0, 0.0, 0.0001, 0.0, 0.0, 5.9341194567807207),
+        "inclined, out of phase, unsynchronised periods",
+    ),
+}
+
+EVADER_POLICIES: dict[int, str] = {
+    1: "passive: never manoeuvres",
+    2: "random evasion inside the control range (SAS prograde, random throttle bursts)",
+    3: "heuristic evasion: full throttle along its orbit normal whenever the pursuer is within evade_dist",
+    4: "low-thrust orbit raise from the start: forward prograde at throttle 0.2",
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One pe1 environment: which evader policy flies which initial orbits."""
+
+    name: str
+    evader_policy: int
+    initial_orbits: int
+    pursuer: Elements
+    evader: Elements
+    description: str
+
+    @property
+    def gym_id(self) -> str:
+        """The Gymnasium id this scenario is registered under."""
+        return gym_id(self.name)
+
+    @property
+    def kspdg_class(self) -> str:
+        """KSPDG's class name for the same scenario (e.g. ``PE1_E3_I3_Env``)."""
+        return f"PE1_E{self.evader_policy}_I{self.initial_orbits}_Env"
+
+
+def gym_id(name: str) -> str:
+    """``pe1_e3_i3`` -> ``kspdg-sim/PE1_E3_I3-v0``."""
+    return f"kspdg-sim/{name.upper()}-v0"
+
+
+SCENARIOS: dict[str, Scenario] = {}
+for _e in range(1, 5):
+    for _i in range(1, 5):
+        _p, _ev, _desc = INITIAL_ORBITS[_i]
+        _name = f"pe1_e{_e}_i{_i}"
+        SCENARIOS[_name] = Scenario(_name, _e, _i, _p, _ev, f"E{_e} ({EVADER_POLICIES[_e]}); I{_i}: {_desc}")
+
+
+def lookup(name: str) -> Scenario:
+    """Find a scenario by ``pe1_e3_i3``, ``PE1_E3_I3``, ``PE1_E3_I3_Env`` or its Gymnasium id."""
+    if not isinstance(name, str):
+        raise ValueError(f"scenario name must be a string, one of {', '.join(SCENARIOS)}; got {name!r}")
+    key = name.strip()
+    if key.startswith("kspdg-sim/"):
+        key = key[len("kspdg-sim/"):]
+    key = key.lower()
+    for suffix in ("-v0", "_env"):
+        if key.endswith(suffix):
+            key = key[: -len(suffix)]
+    if key not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; valid names: {', '.join(SCENARIOS)}")
+    return SCENARIOS[key]

@@ -1,0 +1,250 @@
+"""N pe1 episodes stepped in lockstep on arrays (Gymnasium ``VectorEnv``), for comparison sweeps.
+
+Every row runs the very code of the single environment (``sim.dynamics.step_env``), compiled once
+and spread over the CPU cores, so for the same seeds the trajectories equal the single env's.
+Seeding follows ``SyncVectorEnv``: ``reset(seed=s)`` seeds row i with ``s + i``.
+
+Autoreset: ``"next_step"`` (Gymnasium's default) resets a finished row on the following ``step``
+and ignores that row's action; ``"disabled"`` freezes finished rows (they report their final
+observation, reward 0 and stay terminated/truncated) until ``reset(options={"reset_mask": m})``,
+which is what a sweep that runs every episode to its end wants.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import VectorEnv
+from gymnasium.vector.utils import batch_space
+from gymnasium.vector.vector_env import AutoresetMode
+from numpy.typing import NDArray
+
+from sim import constants as C
+from sim import dynamics as D
+from sim.pursuit_evasion import (
+    ENV_OPTIONS,
+    REF_FRAMES,
+    VEC_TYPES,
+    ScenarioConfig,
+    _allowed,
+    action_space,
+    observation_space,
+    parse_action,
+)
+from sim.scenarios import Scenario
+
+__all__ = ["PursuitEvasionVectorEnv"]
+
+_MODES = {
+    "next_step": AutoresetMode.NEXT_STEP,
+    "disabled": AutoresetMode.DISABLED,
+    AutoresetMode.NEXT_STEP: AutoresetMode.NEXT_STEP,
+    AutoresetMode.DISABLED: AutoresetMode.DISABLED,
+}
+
+
+class PursuitEvasionVectorEnv(VectorEnv):
+    """``num_envs`` copies of one pe1 scenario with shared options, stepped together."""
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "pe1_e1_i3",
+        num_envs: int = 1,
+        *,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        **options: Any,
+    ) -> None:
+        unknown = [k for k in options if k not in ENV_OPTIONS or k == "render_mode"]
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown!r}; allowed: {', '.join(o for o in ENV_OPTIONS if o != 'render_mode')}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if autoreset_mode not in _MODES:
+            raise ValueError(f"autoreset_mode must be 'next_step' or 'disabled', got {autoreset_mode!r}")
+        self.autoreset_mode = _MODES[autoreset_mode]
+        self.metadata = {"autoreset_mode": self.autoreset_mode}
+        self.config = ScenarioConfig(scenario, **options)
+        self.scenario = self.config.scenario
+        self.num_envs = int(num_envs)
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        n = self.num_envs
+        self._params = self.config.params
+        self._S = np.zeros((n, D.NSTATE))
+        self._buf = np.zeros((n, D.E2_BUFFER_ROWS if self.config.uses_e2 else 1, 5))
+        self._obs = np.zeros((n, D.NOBS))
+        self._info = np.zeros((n, D.NINFO))
+        self._cmd = np.zeros((n, D.NCMD))
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._reset_options: dict[str, Any] | None = None
+        self._has_reset = False
+
+    # -- reset --------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset all rows (or those in ``options["reset_mask"]``); other options as the single env."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {len(seeds)} seeds")
+        opts = dict(options or {})
+        mask = opts.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=bool)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (n,) or mask.dtype != np.bool_:
+                raise ValueError(f"reset_mask must be a bool array of shape ({n},), got {mask.dtype} {mask.shape}")
+        y = self.config.initial_state(opts)  # validates the options
+        self._reset_options = opts
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+            self._reset_row(int(i), y)
+        self._autoreset[mask] = False
+        self._has_reset = True
+        return self._obs.copy(), self._infos()
+
+    def _reset_row(self, i: int, y: NDArray[np.float64]) -> None:
+        cfg = self.config
+        D.reset_env(self._S[i], self._params, y, cfg.pursuer_propellant * C.KG_PER_UNIT,
+                    cfg.evader_propellant * C.KG_PER_UNIT, self._buf[i], self._obs[i], self._info[i])
+        if cfg.uses_e2:
+            self._buf[i] = 0.0
+            self._top_up(i, 0.0)
+            D.start_e2_if_in_range(self._S[i], self._params, self._buf[i])
+
+    def _top_up(self, i: int, seconds: float) -> None:
+        row = self._buf[i].copy()
+        out = D.ensure_e2_coverage(self._S[i], row, self._rngs[i], seconds)
+        if out.shape[0] > self._buf.shape[1]:  # rare: grow every row's buffer
+            grown = np.zeros((self.num_envs, out.shape[0], self._buf.shape[2]))
+            grown[:, : self._buf.shape[1]] = self._buf
+            self._buf = grown
+        self._buf[i, : out.shape[0]] = out
+
+    # -- step ---------------------------------------------------------------------------------
+
+    def step(self, actions: Any):
+        """Step every row with its action; returns batched obs, rewards, terminations, truncations, infos."""
+        if not self._has_reset:
+            raise ValueError("call reset() before step(): the episodes have not started")
+        cmd = self._parse(actions)
+        n = self.num_envs
+        done_before = self._S[:, D.DONE] != 0.0
+        live = ~done_before
+        restart = np.zeros(n, dtype=bool)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            restart = self._autoreset.copy()
+            if restart.any():
+                y = self.config.initial_state(self._reset_options)
+                for i in np.flatnonzero(restart):
+                    self._reset_row(int(i), y)
+            live = ~restart & (self._S[:, D.DONE] == 0.0)
+        if self.config.uses_e2:
+            need = live & (self._S[:, D.E2_COVER] < cmd[:, 3] + 2.0)
+            for i in np.flatnonzero(need):
+                self._top_up(int(i), float(cmd[i, 3]))
+        self._cmd[:] = cmd
+        D.step_many(self._S, self._params, self._cmd, self._buf, live, self._obs, self._info)
+        done = self._S[:, D.DONE]
+        terminated = done == 1.0
+        truncated = done == 2.0
+        rewards = np.where(live & (done != 0.0), -self._info[:, 6], 0.0)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            terminated &= ~restart
+            truncated &= ~restart
+            self._autoreset = terminated | truncated
+        return self._obs.copy(), rewards, terminated, truncated, self._infos()
+
+    def _parse(self, actions: Any) -> NDArray[np.float64]:
+        """Validate a batch of actions into commands (N, 6); ValueError naming row and field."""
+        n = self.num_envs
+        cmd = np.zeros((n, D.NCMD))
+        if isinstance(actions, Mapping):
+            extra = [k for k in actions if k not in ("burn_vec", "ref_frame", "vec_type")]
+            if extra:
+                raise ValueError(f"actions has unknown key(s) {extra!r}; allowed keys: burn_vec, ref_frame, vec_type")
+            if "burn_vec" not in actions or "ref_frame" not in actions:
+                raise ValueError("actions must have 'burn_vec' (N x 4) and 'ref_frame' (N,), optionally 'vec_type' (N,)")
+            cmd[:, :4] = self._numeric(actions["burn_vec"], (n, 4), "burn_vec")
+            cmd[:, 4] = self._choices(actions["ref_frame"], "ref_frame", REF_FRAMES)
+            cmd[:, 5] = self._choices(actions.get("vec_type", np.zeros(n)), "vec_type", VEC_TYPES)
+            field = "burn_vec"
+        elif isinstance(actions, np.ndarray) and actions.dtype.kind in "iuf":
+            cmd[:, :4] = self._numeric(actions, (n, 4), "actions")
+            field = "actions"
+        elif isinstance(actions, (list, tuple, np.ndarray)):
+            if len(actions) != n:
+                raise ValueError(f"actions must hold one action per env ({n}), got {len(actions)}")
+            for i, a in enumerate(actions):
+                try:
+                    cmd[i] = parse_action(a)
+                except ValueError as exc:
+                    raise ValueError(f"actions[{i}]: {exc}") from None
+            return cmd
+        else:
+            raise ValueError(
+                f"actions must be an ({n}, 4) array of body-frame throttles and durations, a dict of "
+                f"batched 'burn_vec'/'ref_frame'/'vec_type' arrays, or a list of {n} single actions"
+            )
+        dur = cmd[:, 3]
+        bad = np.flatnonzero((dur < 0.0) | (dur > C.MAX_STEP_DURATION))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"{field}[{i}, 3] (duration_s) must be in [0, {C.MAX_STEP_DURATION:g}] seconds, got {dur[i]}")
+        return cmd
+
+    @staticmethod
+    def _numeric(value: Any, shape: tuple[int, ...], field: str) -> NDArray[np.float64]:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise ValueError(f"{field} must be a numeric array of shape {shape}, got dtype {arr.dtype}")
+        if arr.shape != shape:
+            raise ValueError(f"{field} must have shape {shape}, got {arr.shape}")
+        arr = arr.astype(np.float64)
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            idx = tuple(int(k) for k in bad[0])
+            raise ValueError(f"{field}{list(idx)} must be a finite real number, got {arr[idx]}")
+        return arr
+
+    def _choices(self, value: Any, field: str, table: Mapping[int, str]) -> NDArray[np.float64]:
+        arr = np.asarray(value)
+        if arr.shape != (self.num_envs,) or arr.dtype.kind not in "iuf":
+            raise ValueError(f"{field} must be an integer array of shape ({self.num_envs},) with values {_allowed(table)}")
+        a = arr.astype(np.float64)
+        ok = np.isfinite(a) & np.isin(a, list(table))
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            raise ValueError(f"{field}[{i}] must be one of {_allowed(table)}; got {arr[i]!r}")
+        return a
+
+    # -- helpers ------------------------------------------------------------------------------
+
+    def _infos(self) -> dict[str, NDArray]:
+        out: dict[str, NDArray] = {}
+        mask = np.ones(self.num_envs, dtype=bool)
+        for k, key in enumerate(D.INFO_KEYS):
+            out[key] = self._info[:, k].copy()
+            out["_" + key] = mask.copy()
+        return out
+
+    @property
+    def states(self) -> NDArray[np.float64]:
+        """A copy of every row's internal state (layout in ``sim.dynamics``)."""
+        return self._S.copy()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Nothing to release."""
