@@ -1,1 +1,101 @@
-"""backends package."""
+"""One interface over three engines; the reply is constrained so an invalid action cannot be generated.
+
+    backend = backends.load("smollm2-135m")                       # a models.toml entry
+    backend = backends.load("~/models/mistral.gguf", backend="llamacpp")
+    backend = backends.load("smollm2", backend="openai", base_url="http://127.0.0.1:8000/v1", mode="json_schema")
+    decision = backend.decide(messages, grammars.action_format("apply_throttle"))
+
+Engines are registered by name (BACKENDS) and imported on first use, so a missing extra only
+fails when that engine is asked for, with the pip command to fix it.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+from typing import Any
+
+from backends.base import Backend, BackendError, Decision
+from backends.registry import (ModelEntry, fetch_model, get_entry, list_models, load_registry, model_path,
+                               models_toml_path, verify_models)
+
+__all__ = ["load", "Backend", "Decision", "BackendError", "BACKENDS", "register_backend", "backend_class",
+           "list_models", "fetch_model", "verify_models", "load_registry", "get_entry", "ModelEntry",
+           "models_toml_path"]
+
+# name -> "module:Class"; register_backend adds more (lm-evaluation-harness style)
+BACKENDS: dict[str, str] = {
+    "llamacpp": "backends.llamacpp:LlamaCppBackend",
+    "hf": "backends.hf:HFBackend",
+    "openai": "backends.openai_api:OpenAIBackend",
+}
+_EXTRAS = {"llamacpp": "llamacpp", "hf": "hf", "openai": "openai"}
+
+
+def register_backend(name: str, target: str | type[Backend]) -> None:
+    """Make `load(..., backend=name)` build `target` (a Backend subclass or "module:Class")."""
+    BACKENDS[name] = target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+
+
+def backend_class(name: str) -> type[Backend]:
+    """The engine class registered as `name`, importing its module now."""
+    if name not in BACKENDS:
+        raise BackendError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
+    module, _, cls = BACKENDS[name].partition(":")
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except ImportError as exc:
+        extra = _EXTRAS.get(name, name)
+        raise BackendError(f"backend {name!r} is not installed ({exc.name or exc}); "
+                           f"pip install 'llm-spacecraft-operator[{extra}]'") from None
+
+
+def _from_entry(entry: ModelEntry, backend: str, mode: str, overrides: dict[str, Any]) -> Backend:
+    cls = backend_class(backend)
+    if backend == "openai":
+        remote = overrides.pop("model", None) or entry.model or entry.name
+        kwargs = {"model_name": entry.name, "mode": mode, "base_url": entry.base_url, "api_key_env": entry.api_key_env,
+                  "n_ctx": entry.context_length}
+        kwargs.update(overrides)
+        return cls(remote, **kwargs)
+    path = model_path(entry)
+    kwargs = {"model_name": entry.name, "mode": mode, "threads": entry.threads, "chat_format": entry.chat_format,
+              "n_ctx": entry.n_ctx or min(entry.context_length, 4096), "sha256": entry.sha256}
+    kwargs.update(overrides)
+    return cls(path, **kwargs)
+
+
+def load(spec: str | os.PathLike, *, backend: str | None = None, mode: str = "constrained", **overrides: Any) -> Backend:
+    """A ready backend for `spec`: a models.toml entry name, or a path / model id with `backend`.
+
+    `mode` is "constrained" (grammar or strict schema; default) or "free" (plain text + tolerant
+    parser); the openai engine also takes "tools", "json_schema" or "grammar". `overrides` go to
+    the engine (n_ctx, threads, impl, base_url, timeout, max_retries, output, ...).
+    Raises BackendError (one line: cause and fix) when the backend cannot run.
+    """
+    spec_s = str(spec)
+    registry = load_registry()
+    if spec_s in registry:
+        entry = registry[spec_s]
+        backend = backend or entry.default_backend
+        if backend not in entry.backends and not (backend == "openai" and overrides.get("base_url")):
+            raise BackendError(f"model '{spec_s}' runs on {', '.join(entry.backends)}, not {backend!r}; "
+                               f"pick one of those or add {backend!r} to its 'backends' in {entry.source_file}")
+        if backend == "openai" and entry.is_local:
+            overrides.setdefault("model", spec_s)
+            entry = ModelEntry(**{**entry.__dict__, "model": overrides["model"], "backends": ("openai",)})
+        return _from_entry(entry, backend, mode, overrides)
+    if backend is None:
+        if spec_s.endswith(".gguf"):
+            backend = "llamacpp"
+        else:
+            raise BackendError(f"{spec_s!r} is not a model in {models_toml_path()}; name one of "
+                               f"{', '.join(registry)} or pass backend='llamacpp'|'hf'|'openai' with a path or model id")
+    cls = backend_class(backend)
+    if backend == "openai":
+        return cls(spec_s, mode=mode, **overrides)
+    path = Path(spec_s).expanduser()
+    if not path.exists():
+        raise BackendError(f"model file not found: {path}; check the path, or use a models.toml entry "
+                           f"({', '.join(n for n, e in registry.items() if e.is_local)})")
+    return cls(path, mode=mode, **overrides)

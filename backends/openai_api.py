@@ -1,0 +1,159 @@
+"""OpenAI-compatible engine (the official `openai` SDK): OpenAI itself or any local server.
+
+Modes: "tools" (function calling as in the paper, tool_choice forcing the function; the default
+constrained mode), "json_schema" (strict structured output), "grammar" (llama.cpp server's
+`grammar` field: the GBNF itself), "free" (plain text + the tolerant parser). The API key comes
+from $OPENAI_API_KEY (or the entry's api_key_env) and is never logged, described or repr'd;
+a local base_url gets a placeholder key. Timeouts and bounded retries with backoff are the SDK's.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from typing import Any
+from urllib.parse import urlparse
+
+from backends.base import Backend, BackendError, Decision, Message, parse_reply
+from grammars import ActionFormat, ParseError
+
+try:
+    import openai
+except ImportError as exc:  # pragma: no cover - depends on the install
+    raise BackendError("the openai backend needs the openai SDK: pip install 'llm-spacecraft-operator[openai]'") from exc
+
+__all__ = ["OpenAIBackend", "MODES"]
+
+MODES = ("tools", "json_schema", "grammar", "free")
+_LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "0.0.0.0"}
+
+
+class OpenAIBackend(Backend):
+    """Chat completions against `base_url` (default: OpenAI's API)."""
+
+    name = "openai"
+
+    def __init__(self, model: str, *, model_name: str | None = None, mode: str = "constrained",
+                 base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", timeout: float = 30.0,
+                 max_retries: int = 2, n_ctx: int | None = None, json_schema_style: str = "auto") -> None:
+        mode = "tools" if mode == "constrained" else mode
+        if mode not in MODES:
+            raise BackendError(f"openai mode must be 'constrained' or one of {', '.join(MODES)}, got {mode!r}")
+        self.model, self.model_name, self.mode = model, model_name or model, mode
+        self.base_url = base_url
+        self.timeout, self.max_retries = float(timeout), int(max_retries)
+        self.json_schema_style = json_schema_style
+        self._n_ctx = int(n_ctx or 16385)
+        key = os.environ.get(api_key_env)
+        local = base_url is not None and (urlparse(base_url).hostname or "") in _LOCAL_HOSTS
+        if not key:
+            if not local:
+                raise BackendError(f"no API key: set {api_key_env} (or give base_url of a local OpenAI-compatible server)")
+            key = "sk-local-placeholder"
+        self._client = openai.OpenAI(api_key=key, base_url=base_url, timeout=self.timeout, max_retries=self.max_retries)
+
+    @property
+    def context_length(self) -> int:
+        return self._n_ctx
+
+    def count_tokens(self, text: str) -> int:
+        """An upper-side estimate (no local tokenizer for remote models): ~3.5 characters a token."""
+        return max(1, math.ceil(len(text) / 3.5))
+
+    def describe(self) -> dict[str, Any]:
+        return {"backend": self.name, "model": self.model_name, "remote_model": self.model, "base_url": self.base_url,
+                "mode": self.mode, "timeout_s": self.timeout, "max_retries": self.max_retries, "n_ctx": self._n_ctx,
+                "path": None, "sha256": None, "threads": None}
+
+    def close(self) -> None:
+        self._client.close()
+
+    def __repr__(self) -> str:
+        return f"<OpenAIBackend {self.model_name!r} mode={self.mode} base_url={self.base_url!r}>"
+
+    def _request(self, fmt: ActionFormat) -> dict[str, Any]:
+        if self.mode == "tools":
+            return {"tools": [fmt.tool], "tool_choice": {"type": "function", "function": {"name": fmt.name}}}
+        if self.mode == "json_schema":
+            if self.json_schema_style == "llamacpp":  # llama-cpp-python's server: json_object + schema
+                return {"response_format": {"type": "json_object", "schema": fmt.json_schema}}
+            return {"response_format": {"type": "json_schema",
+                                        "json_schema": {"name": fmt.name, "schema": fmt.json_schema, "strict": True}}}
+        if self.mode == "grammar":
+            return {"extra_body": {"grammar": fmt.gbnf}}
+        return {}
+
+    def _where(self) -> str:
+        return self.base_url or "the OpenAI API"
+
+    def _decide(self, messages: list[Message], fmt: ActionFormat, *, max_tokens: int, temperature: float,
+                seed: int | None) -> Decision:
+        start = time.perf_counter()
+        kwargs: dict[str, Any] = {"model": self.model, "messages": messages, "max_tokens": max_tokens,
+                                  "temperature": temperature, **self._request(fmt)}
+        if seed is not None:
+            kwargs["seed"] = seed
+        try:
+            try:
+                resp = self._client.chat.completions.create(**kwargs)
+            except openai.APIStatusError as exc:
+                # llama-cpp-python's server rejects OpenAI's json_schema type (500/422 validation
+                # error) but takes {"type": "json_object", "schema": ...}: switch once, remember it.
+                if self.mode != "json_schema" or self.json_schema_style != "auto" or exc.status_code not in (400, 422, 500):
+                    raise
+                self.json_schema_style = "llamacpp"
+                kwargs.update(self._request(fmt))
+                resp = self._client.chat.completions.create(**kwargs)
+        except openai.APITimeoutError:
+            raise BackendError(f"{self._where()} did not answer within {self.timeout:g} s "
+                               f"({self.max_retries} retries); check the server or raise timeout") from None
+        except openai.APIConnectionError as exc:
+            raise BackendError(f"cannot connect to {self._where()} ({exc.__cause__ or exc}); is the server running? "
+                               "start it (python -m llama_cpp.server --model FILE) or fix base_url") from None
+        except openai.AuthenticationError:
+            raise BackendError(f"{self._where()} rejected the API key (401); set a valid key in the environment") from None
+        except openai.NotFoundError as exc:
+            raise BackendError(f"{self._where()} has no model {self.model!r} ({exc.status_code}); fix the model id") from None
+        except openai.APIStatusError as exc:
+            raise BackendError(f"{self._where()} refused the request ({exc.status_code}: {_short(exc)}); "
+                               f"mode {self.mode!r} may be unsupported there, try another mode") from None
+        latency = time.perf_counter() - start
+        choice = resp.choices[0]
+        msg = choice.message
+        usage = resp.usage
+        prompt_tokens = getattr(usage, "prompt_tokens", 0) or 0
+        completion_tokens = getattr(usage, "completion_tokens", 0) or 0
+        details = getattr(usage, "prompt_tokens_details", None)
+        cached = getattr(details, "cached_tokens", 0) or 0
+        if self.mode == "tools":
+            calls = [c for c in (msg.tool_calls or []) if getattr(c, "function", None) is not None]
+            if not calls:
+                text = msg.content or ""
+                action, error = None, f"no {fmt.name} tool call in the reply"
+            else:
+                call = calls[0]
+                text = call.function.arguments or ""
+                action, error = None, None
+                if call.function.name != fmt.name:
+                    error = f"called {call.function.name!r}, not {fmt.name!r}"
+                else:
+                    try:
+                        args = json.loads(text)
+                        action = fmt.from_arguments(args, strict=True)
+                    except json.JSONDecodeError as exc:
+                        error = f"tool arguments are not JSON: {exc}"
+                    except ParseError as exc:
+                        error = exc.reason
+        else:
+            text = msg.content or ""
+            action, error = parse_reply(fmt, text, free=self.mode == "free")
+        if action is None and choice.finish_reason == "length":
+            error = f"reply cut at max_tokens={max_tokens}: {error}"
+        return Decision(text, action, error, latency, prompt_tokens, cached, completion_tokens,
+                        info={"finish_reason": choice.finish_reason})
+
+
+def _short(exc: Exception) -> str:
+    text = str(getattr(exc, "message", exc))
+    return text.splitlines()[0][:200] if text else type(exc).__name__
