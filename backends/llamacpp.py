@@ -101,8 +101,7 @@ class LlamaCppBackend(Backend):
 
     def reset_cache(self) -> None:
         """Forget the KV cache (the next decision evaluates its whole prompt: a cold start)."""
-        self.llm.reset()
-        self.llm._ctx.kv_cache_clear() if hasattr(self.llm._ctx, "kv_cache_clear") else None
+        self.llm.reset()  # n_tokens = 0: the next eval overwrites the KV cache from position 0
 
     # --- prompt and vocabulary ------------------------------------------------------------------
     def _token_text(self, token: int) -> str:

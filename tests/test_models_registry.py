@@ -1,0 +1,163 @@
+"""models.toml and `agent models fetch|verify|list`: the exact text a user sees when it goes wrong."""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import pytest
+
+import backends
+from backends import BackendError
+from backends.registry import cache_dir, get_entry, load_registry
+
+GOOD = """
+[models.tiny]
+backends = ["llamacpp"]
+files = ["{a}", "{b}", "{c}"]
+file = "tiny.gguf"
+sha256 = "{sha}"
+size = {size}
+parameters = "1K"
+quantisation = "none"
+context_length = 128
+chat_format = "chatml"
+licence = "MIT"
+"""
+
+
+@pytest.fixture()
+def env(tmp_path, monkeypatch):
+    """A private models.toml and cache, with a 3-part model made of real bytes."""
+    monkeypatch.setenv("LSO_MODEL_CACHE", str(tmp_path / "cache"))
+    data = os.urandom(300_000)
+    parts = [data[:100_000], data[100_000:250_000], data[250_000:]]
+    paths = []
+    for i, chunk in enumerate(parts):
+        p = tmp_path / f"part{i}.bin"
+        p.write_bytes(chunk)
+        paths.append(p)
+    toml = tmp_path / "models.toml"
+    toml.write_text(GOOD.format(a=paths[0], b=paths[1], c=paths[2], sha=hashlib.sha256(data).hexdigest(), size=len(data)))
+    monkeypatch.setenv("LSO_MODELS_TOML", str(toml))
+    return toml, data, paths
+
+
+def test_shipped_models_toml_is_valid_and_names_the_six_models(monkeypatch):
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    reg = load_registry()
+    assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
+                         "gpt-3.5-turbo", "gpt-4o-mini"]
+    assert reg["smollm2-135m"].sha256 == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
+    assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
+    assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF
+    assert reg["gpt-4o-mini"].backends == ("openai",) and reg["gpt-4o-mini"].model == "gpt-4o-mini"
+
+
+def test_fetch_assembles_parts_atomically_and_is_idempotent(env):
+    toml, data, _ = env
+    out = backends.fetch_model("tiny")
+    target = cache_dir() / "tiny" / "tiny.gguf"
+    assert out == {"name": "tiny", "path": str(target), "fetched": True, "verified": True}
+    assert target.read_bytes() == data
+    assert not list(target.parent.glob("*.partial-*"))
+    again = backends.fetch_model("tiny")
+    assert again["fetched"] is False and again["verified"] is True
+    [row] = backends.list_models()
+    assert row["installed"] is True and row["verified"] is True and row["size"] == len(data)
+    assert backends.verify_models() == [{"name": "tiny", "ok": True, "error": None, "path": str(target)}]
+
+
+def test_wrong_sha256_leaves_no_file_that_looks_complete(env):
+    toml, data, paths = env
+    paths[1].write_bytes(b"x" * 150_000)  # a corrupt part, same size
+    with pytest.raises(BackendError) as err:
+        backends.fetch_model("tiny")
+    got = hashlib.sha256(data[:100_000] + b"x" * 150_000 + data[250_000:]).hexdigest()
+    assert str(err.value) == (f"model 'tiny': the assembled parts have sha256 {got}, expected "
+                              f"{hashlib.sha256(data).hexdigest()}; the packages do not hold this model "
+                              f"(check the entry in {toml})")
+    folder = cache_dir() / "tiny"
+    assert list(folder.iterdir()) == []  # neither tiny.gguf nor a .partial file
+    [row] = backends.list_models()
+    assert row["installed"] is False
+
+
+def test_corrupted_installed_file_is_caught_on_load_and_verify(env):
+    toml, data, _ = env
+    backends.fetch_model("tiny")
+    target = cache_dir() / "tiny" / "tiny.gguf"
+    target.write_bytes(data[:-1] + b"\0")  # same size, one byte changed
+    got = hashlib.sha256(data[:-1] + b"\0").hexdigest()
+    expected = (f"model 'tiny' file {target} has sha256 {got}, expected {hashlib.sha256(data).hexdigest()}: "
+                "the file is corrupt or another file; delete it and run `agent models fetch tiny`")
+    with pytest.raises(BackendError) as err:
+        backends.load("tiny")
+    assert str(err.value) == expected
+    [row] = backends.verify_models(["tiny"])
+    assert row["ok"] is False and row["error"] == expected
+
+
+def test_missing_model_file_says_how_to_fetch(env):
+    toml, _, _ = env
+    target = cache_dir() / "tiny" / "tiny.gguf"
+    with pytest.raises(BackendError) as err:
+        backends.load("tiny")
+    assert str(err.value) == f"model 'tiny' is not installed (no file at {target}); run `agent models fetch tiny`"
+    with pytest.raises(BackendError) as err:
+        backends.load("/nowhere/mistral.gguf")
+    assert str(err.value).startswith("model file not found: /nowhere/mistral.gguf; check the path")
+
+
+def test_unknown_model_name(env):
+    toml, _, _ = env
+    with pytest.raises(BackendError) as err:
+        get_entry("mistral")
+    assert str(err.value) == (f"unknown model 'mistral' in {toml}; known: tiny (add a [models.NAME] entry, "
+                              "or pass a file path with backend=...)")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('licence = "MIT"', 'licence = "MIT"\nthread = 2'),
+     "[models.tiny] unknown field 'thread' (known fields: description, backends, parameters, context_length, "
+     "licence, path, packages, no_deps, files, file, sha256, size, quantisation, chat_format, threads, n_ctx, "
+     "model, base_url, api_key_env, notes)"),
+    (lambda t: t.replace('parameters = "1K"\n', ""), "[models.tiny] missing required field 'parameters'"),
+    (lambda t: t.replace("context_length = 128", 'context_length = "128"'),
+     "[models.tiny] field 'context_length' must be an integer, got string '128'"),
+    (lambda t: t.replace('backends = ["llamacpp"]', 'backends = ["vllm"]'),
+     "[models.tiny] field 'backends' must list some of llamacpp, hf, openai, got ['vllm']"),
+    (lambda t: t.replace('chat_format = "chatml"\n', ""),
+     "[models.tiny] missing required field 'chat_format' (needed by the llamacpp/hf backends)"),
+    (lambda t: t.replace("[models.tiny]", "[models.tiny"), "not valid TOML"),
+])
+def test_malformed_models_toml_names_file_entry_and_field(env, edit, message):
+    toml, _, _ = env
+    toml.write_text(edit(toml.read_text()))
+    with pytest.raises(BackendError) as err:
+        backends.list_models()
+    assert str(err.value).startswith(f"{toml}: ")
+    assert message in str(err.value)
+
+
+def test_remote_models_need_a_key_and_never_show_it(monkeypatch):
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    with pytest.raises(BackendError) as err:
+        backends.load("gpt-4o-mini")
+    assert str(err.value) == ("no API key: set OPENAI_API_KEY (or give base_url of a local OpenAI-compatible server)")
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test-secret-123")
+    b = backends.load("gpt-4o-mini")
+    assert "sk-test-secret-123" not in repr(b) + str(b.describe()) + repr(vars(b).keys())
+    assert b.describe()["model"] == "gpt-4o-mini" and b.mode == "tools"
+    rows = {r["name"]: r for r in backends.list_models()}
+    assert rows["gpt-4o-mini"]["remote"] is True and rows["gpt-4o-mini"]["installed"] is None
+
+
+def test_unknown_backend_and_missing_extra_messages(monkeypatch):
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    with pytest.raises(BackendError, match=r"^unknown backend 'vllm'; choose from llamacpp, hf, openai$"):
+        backends.backend_class("vllm")
+    with pytest.raises(BackendError) as err:
+        backends.load("smollm2-135m", backend="openai")
+    assert str(err.value).startswith("model 'smollm2-135m' runs on llamacpp, hf, not 'openai'")
