@@ -1,0 +1,249 @@
+"""The `agent` command: run, replay, models, compare.
+
+Every mistake a user can make (unknown scenario, strategy, model or backend, an extra not
+installed, a model not fetched) ends in one line naming the fix and exit status 2, never a
+traceback; the run's transcript keeps whatever was decided before a failure or Ctrl-C.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+DEFAULT_MODEL = "smollm2-135m"
+DEFAULT_SCENARIO = "pe1_e3_i3"
+DEFAULT_STRATEGY = "augmented+fewshot"
+
+
+class UsageError(Exception):
+    """A mistake on the command line or in a file the user gave; printed as one line."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="agent", description="Fly KSPDG pursuit-evasion with a language model, offline.")
+    sub = p.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="fly episodes with a model or a baseline policy")
+    run.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="engine (default: the model entry's first)")
+    run.add_argument("--model", help=f"models.toml name, GGUF path or API model id (default {DEFAULT_MODEL})")
+    run.add_argument("--policy", choices=["naive", "predictive", "lambert"], help="fly a baseline instead of a model")
+    run.add_argument("--scenario", default=DEFAULT_SCENARIO, help="pe1_e{1..4}_i{1..4} (default %(default)s)")
+    run.add_argument("--strategy", default=DEFAULT_STRATEGY, help="e.g. augmented+fewshot, compact+fewshot, cot, finetuned, baseline")
+    run.add_argument("--mode", choices=["constrained", "free"], default="constrained", help="grammar-constrained replies or free text + tolerant parser")
+    run.add_argument("--episodes", type=int, default=1)
+    run.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed+i")
+    run.add_argument("--latency", default="measured", help="measured | FIXED_MS | none: mission time charged per decision")
+    run.add_argument("--interval", type=float, default=5.0, help="seconds between decisions (default %(default)s)")
+    run.add_argument("--burn", type=float, default=None, help="longest a command fires, seconds (default: until the next)")
+    run.add_argument("--on-failure", choices=["coast", "hold"], default="coast")
+    run.add_argument("--threads", type=int, help="CPU threads for a local model")
+    run.add_argument("--n-ctx", type=int, help="context length for a local model")
+    run.add_argument("--max-tokens", type=int, help="reply token cap")
+    run.add_argument("--temperature", type=float, default=0.0)
+    run.add_argument("--base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8080/v1")
+    run.add_argument("--out", help="folder for transcripts, results and plots (default runs/<time>)")
+    run.add_argument("--timeout", type=float, help="episode timeout in mission seconds (default KSPDG's 240)")
+    run.add_argument("--quiet", action="store_true", help="no live line")
+
+    rep = sub.add_parser("replay", help="print and plot a finished run from its transcript")
+    rep.add_argument("transcript")
+    rep.add_argument("--out", help="folder for the plots (default: next to the transcript)")
+
+    models = sub.add_parser("models", help="list, fetch and verify the models in models.toml")
+    msub = models.add_subparsers(dest="models_command")
+    msub.add_parser("list", help="name, backend, installed, size, verified")
+    f = msub.add_parser("fetch", help="install and assemble a model (idempotent)")
+    f.add_argument("name")
+    v = msub.add_parser("verify", help="check installed models against their sha256")
+    v.add_argument("names", nargs="*")
+
+    cmp_ = sub.add_parser("compare", help="run a study (models x strategies x scenarios x seeds) and report")
+    from agent.compare.cli import add_arguments
+
+    add_arguments(cmp_)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `agent` console script."""
+    args = _parser().parse_args(argv)
+    if args.command is None:
+        args = _parser().parse_args(["run", *(argv or [])])
+    try:
+        if args.command == "run":
+            return _run(args)
+        if args.command == "replay":
+            return _replay(args)
+        if args.command == "models":
+            return _models(args)
+        if args.command == "compare":
+            from agent.compare.cli import run as compare_run
+
+            return compare_run(args)
+    except KeyboardInterrupt:
+        print("interrupted: transcripts and finished results are kept", file=sys.stderr)
+        return 130
+    except Exception as exc:  # one line for the user's mistakes; tracebacks only for our bugs
+        if _is_user_error(exc):
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return 0
+
+
+def _is_user_error(exc: Exception) -> bool:
+    from agent.fewshot import FewShotConfigError
+    from agent.strategies import StrategyError
+
+    try:
+        from backends import BackendError
+    except Exception:  # pragma: no cover - backends always imports
+        BackendError = ()  # type: ignore[assignment]
+    return isinstance(exc, (UsageError, StrategyError, FewShotConfigError, BackendError, ValueError, FileNotFoundError))
+
+
+def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
+                   strategy: str = DEFAULT_STRATEGY, mode: str = "constrained", threads: int | None = None,
+                   n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
+                   seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0) -> Any:
+    """An operator from CLI-style choices: a baseline policy, or a model behind a backend."""
+    if policy:
+        from agent.policies import make_policy
+
+        options = {"episode_timeout": episode_timeout} if policy == "lambert" else {}
+        return make_policy(policy, **options)
+    from agent.operator import LLMOperator
+    from agent.strategies import parse
+
+    strat = parse(strategy)  # fail on a typo before loading a model
+    import backends
+
+    overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
+    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode=mode, **overrides)
+    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import sim
+    from agent.live import console, results_table, status_line
+    from agent.loop import parse_latency, run_episode
+    from agent.plots import plot_run, steps_array
+    from agent import transcript as tr
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes {args.episodes}: give at least 1")
+    if args.policy and args.model:
+        raise UsageError("give --policy or --model, not both")
+    parse_latency(args.latency)
+    env_options = {"episode_timeout": args.timeout} if args.timeout else {}
+    env = sim.make(args.scenario, **env_options)
+    operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
+                              mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
+                              temperature=args.temperature, base_url=args.base_url,
+                              episode_timeout=args.timeout or 240.0)
+    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    con = console()
+    results = []
+    for i in range(args.episodes):
+        seed = args.seed + i
+        folder = out / f"{args.scenario}_seed{seed}"
+        folder.mkdir(parents=True, exist_ok=True)
+        transcript = folder / "transcript.jsonl"
+        transcript.unlink(missing_ok=True)
+        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {args.latency} -> {folder}")
+        if args.quiet:
+            result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
+                                 latency=args.latency, on_failure=args.on_failure, transcript=transcript,
+                                 scenario=args.scenario)
+        else:
+            from rich.live import Live
+
+            with Live(console=con, refresh_per_second=8, transient=False) as live:
+                result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
+                                     latency=args.latency, on_failure=args.on_failure, transcript=transcript,
+                                     scenario=args.scenario, on_update=lambda u: live.update(status_line(u)))
+        (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        with open(out / "results.jsonl", "a") as f:
+            f.write(tr.to_json_line(result.to_dict()))
+        plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
+        results.append(result)
+    con.print(results_table(results, title=f"{operator.name} on {args.scenario}"))
+    con.print(f"results, transcripts and plots in {out}")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from agent import transcript as tr
+    from agent.plots import plot_run, steps_array
+
+    path = Path(args.transcript)
+    if not path.is_file():
+        raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
+    records = list(tr.read(path))
+    con = Console()
+    header = next((r for r in records if r.get("type") == "header"), {})
+    con.print(f"[bold]{header.get('operator', {}).get('strategy', header.get('operator', ''))}[/] "
+              f"on {header.get('scenario', '?')} seed {header.get('seed')}")
+    table = Table(title="decisions")
+    for col in ("#", "t [s]", "source", "action", "error", "latency [ms]", "tokens in/cached/out"):
+        table.add_column(col)
+    for r in records:
+        if r.get("type") != "decision":
+            continue
+        action = json.dumps(r.get("action")) if r.get("action") else "-"
+        table.add_row(str(r["index"]), f"{r['t']:.1f}", r["source"], action[:60], (r.get("error") or "")[:40],
+                      f"{r['latency_s'] * 1000:.0f}", f"{r['prompt_tokens']}/{r['cached_tokens']}/{r['completion_tokens']}")
+    con.print(table)
+    result = next((r for r in records if r.get("type") == "result"), None)
+    if result:
+        con.print({k: result[k] for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
+                                          "pursuer_fuel_usage", "weighted_score", "decisions", "failures")})
+    else:
+        con.print("[yellow]no result record: the run was cut short; decisions above are all it made[/]")
+    paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}")
+    con.print("plots: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _models(args: argparse.Namespace) -> int:
+    import backends
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    if args.models_command in (None, "list"):
+        table = Table(title="models.toml")
+        for col in ("name", "backend", "installed", "size", "verified"):
+            table.add_column(col)
+        for row in backends.list_models():
+            size = row.get("size")
+            table.add_row(row["name"], ", ".join(row["backends"]) if isinstance(row["backends"], (list, tuple)) else str(row["backends"]),
+                          "yes" if row.get("installed") else "no",
+                          f"{size / 1e6:.0f} MB" if isinstance(size, (int, float)) and size else "-",
+                          {True: "yes", False: "NO", None: "-"}.get(row.get("verified"), str(row.get("verified"))))
+        con.print(table)
+        return 0
+    if args.models_command == "fetch":
+        path = backends.fetch_model(args.name)
+        con.print(f"{args.name}: {path}")
+        return 0
+    if args.models_command == "verify":
+        rows = backends.verify_models(args.names or None)
+        bad = 0
+        for row in rows:
+            ok = row.get("verified")
+            bad += ok is False
+            con.print(f"{row['name']}: {'ok' if ok else ('not installed' if ok is None else 'sha256 MISMATCH')}")
+        return 1 if bad else 0
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

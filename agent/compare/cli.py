@@ -1,0 +1,80 @@
+"""`agent compare`: run a study (resuming what is done) and write its report, or only the report."""
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The compare subcommand's flags."""
+    p.add_argument("study", nargs="?", help="study TOML file, e.g. studies/onboard.toml")
+    p.add_argument("--out", help="results folder (default runs/<study name>); rerunning resumes there")
+    p.add_argument("--report", metavar="DIR", help="only regenerate report.md, results.csv and plots from DIR")
+    p.add_argument("--workers", type=int, help="parallel worker processes (default: cores / profile threads)")
+    p.add_argument("--batch-size", type=int, default=5, help="episodes per worker process (one model load)")
+    p.add_argument("--models", help="comma-separated: replace the study's models")
+    p.add_argument("--strategies", help="comma-separated: replace the study's strategies")
+    p.add_argument("--scenarios", help="comma-separated: replace the study's scenarios")
+    p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
+    p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
+    p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
+
+
+def _study(args: argparse.Namespace) -> Any:
+    import tomllib
+    from pathlib import Path
+
+    from agent.compare.study import StudyError, build
+
+    data: dict[str, Any] = {}
+    where = "<flags>"
+    if args.study:
+        path = Path(args.study)
+        if not path.is_file():
+            raise StudyError(f"{path}: no such study file; see studies/ for examples")
+        data = tomllib.loads(path.read_text())
+        where = str(path)
+    for flag, key in (("models", "models"), ("strategies", "strategies"), ("scenarios", "scenarios"), ("baselines", "baselines")):
+        value = getattr(args, flag)
+        if value is not None:
+            data[key] = [v.strip() for v in value.split(",") if v.strip()]
+    if args.seeds is not None:
+        data["seeds"] = args.seeds
+    if args.profile:
+        data["profile"] = args.profile
+    if not data:
+        raise StudyError("give a study file (e.g. studies/onboard.toml) or --models/--scenarios flags, or --report DIR")
+    return build(data, where)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the study, then write the report."""
+    from pathlib import Path
+
+    from agent.compare.report import write_report
+    from agent.compare.runner import run_study
+
+    if args.report:
+        path = write_report(args.report)
+        print(f"report: {path}")
+        return 0
+    study = _study(args)
+    out = Path(args.out or f"runs/{study.name}")
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[last]}")) as progress:
+        task = progress.add_task(study.name, total=len(study.jobs), last="")
+
+        def on_progress(done: int, total: int, record: dict[str, Any] | None) -> None:
+            last = ""
+            if record:
+                res = record.get("result") or {}
+                ca = res.get("closest_approach")
+                last = f"{record['key']}: {record['status']}" + (f", CA {ca:.1f} m" if ca is not None else "")
+            progress.update(task, completed=done, total=total, last=last)
+
+        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress)
+    path = write_report(out, title=study.name)
+    print(f"results: {out / 'results.jsonl'}\nreport: {path}")
+    return 0

@@ -1,0 +1,40 @@
+"""What a result was measured on: package versions, CPU model, core count, date."""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from importlib import metadata
+from typing import Any
+
+PACKAGES = ("llm-spacecraft-operator", "numpy", "scipy", "gymnasium", "llama-cpp-python", "transformers",
+            "torch", "outlines", "openai", "lamberthub")
+
+
+def cpu_model() -> str:
+    """The CPU's marketing name from /proc/cpuinfo, or the platform's guess."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def versions() -> dict[str, str | None]:
+    """Installed versions of the packages that shape a result (None: not installed)."""
+    out: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def describe() -> dict[str, Any]:
+    """The record stored beside every result."""
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions()}

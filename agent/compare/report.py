@@ -1,0 +1,303 @@
+"""From a study's results file to `report.md`, `results.csv` and the four comparison plots.
+
+Pure functions of the stored records, so `agent compare --report DIR` regenerates everything
+without flying an episode. Published figures appear in their own tables, marked as published
+(measured in KSP, a different simulator), never averaged with ours.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import tomllib
+from collections import defaultdict
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.compare.store import ResultStore
+
+COLUMNS = [
+    ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
+    ("best", "best [m]"), ("avg", "avg [m]"), ("std", "std [m]"), ("speed", "speed at CA [m/s]"),
+    ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
+    ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
+    ("prompt_tokens", "prompt tok/dec"), ("completion_tokens", "completion tok/dec"),
+    ("tokens_per_s", "tok/s"), ("peak_mb", "peak mem [MB]"), ("size_mb", "file [MB]"), ("params", "params"),
+]
+
+
+def _fmt(v: Any, key: str) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if key == "failure_rate":
+        return f"{v:.1%}"
+    if key == "params":
+        return f"{v / 1e6:.0f}M" if isinstance(v, (int, float)) and v else "-"
+    if isinstance(v, float):
+        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "peak_mb", "size_mb") else f"{v:.2f}"
+    return str(v)
+
+
+def _meta(rec: dict[str, Any]) -> dict[str, Any]:
+    """Model file size and parameter count from the operator record, then models.toml."""
+    op = rec.get("operator") or {}
+    size = op.get("size") or op.get("size_bytes")
+    params = op.get("parameters") or op.get("params")
+    name = rec["job"].get("model")
+    if name and (size is None or params is None):
+        try:
+            import backends
+
+            entry = backends.registry.get_entry(name) if hasattr(backends, "registry") and hasattr(backends.registry, "get_entry") else None
+            if entry is not None:
+                size = size or getattr(entry, "size", None)
+                params = params or getattr(entry, "parameters", None)
+        except Exception:
+            pass
+    return {"size_mb": size / 1e6 if isinstance(size, (int, float)) and size else None, "params": params}
+
+
+def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Rows per scenario: one per (model or baseline, strategy), over its episodes."""
+    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    for rec in records:
+        job = rec["job"]
+        groups[(job["scenario"], job["subject"], job["strategy"], job["profile"]["name"])].append(rec)
+    out: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for (scenario, subject, strategy, profile), recs in sorted(groups.items()):
+        ok = [r for r in recs if r["status"] == "ok"]
+        row: dict[str, Any] = {"scenario": scenario, "subject": subject, "strategy": strategy, "profile": profile,
+                               "episodes": len(ok), "status": "ok" if ok else recs[-1]["status"],
+                               "error": None if ok else recs[-1].get("error")}
+        row.update(_meta(ok[0] if ok else recs[-1]))
+        if ok:
+            res = [r["result"] for r in ok]
+            ca = np.array([r["closest_approach"] for r in res])
+            decisions = sum(r["decisions"] for r in res)
+            asked = sum(r["decisions"] - r["fewshot_decisions"] for r in res)
+            latency_total = sum(r["latency_mean"] * (r["decisions"] - r["fewshot_decisions"]) for r in res)
+            new_tokens = sum(r["prompt_tokens"] - r["cached_tokens"] + r["completion_tokens"] for r in res)
+            row.update(
+                best=float(ca.min()), avg=float(ca.mean()), std=float(ca.std(ddof=1)) if len(ca) > 1 else 0.0,
+                speed=float(np.mean([r["closest_approach_speed"] for r in res])),
+                fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
+                score=float(np.mean([r["weighted_score"] for r in res])),
+                failure_rate=sum(r["failures"] for r in res) / asked if asked else 0.0,
+                decisions=decisions / len(res),
+                p50=float(np.median([r["latency_p50"] for r in res])) * 1000,
+                p95=float(np.max([r["latency_p95"] for r in res])) * 1000,
+                prompt_tokens=sum(r["prompt_tokens"] for r in res) / max(asked, 1),
+                completion_tokens=sum(r["completion_tokens"] for r in res) / max(asked, 1),
+                tokens_per_s=new_tokens / latency_total if latency_total > 0 and new_tokens else None,
+                peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
+                latencies=[r["latency_p50"] for r in res],
+            )
+        out[scenario].append(row)
+    return dict(out)
+
+
+def published_rows() -> list[dict[str, Any]]:
+    """The paper's and SpaceGym's published figures (see agent/data/published.toml)."""
+    data = tomllib.loads(resources.files("agent").joinpath("data/published.toml").read_text())
+    return data["row"]
+
+
+def _table(rows: list[dict[str, Any]]) -> list[str]:
+    lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for row in rows:
+        if row["status"] != "ok":
+            cells = [row["subject"], row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {(row.get('error') or '')[:80]}"]
+            cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
+        else:
+            cells = [_fmt(row.get(k), k) for k, _ in COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _published_table(scenario: str | None) -> list[str]:
+    lines = []
+    for row in published_rows():
+        if scenario is not None:
+            pair = row.get("scenarios", {}).get(scenario)
+            if not pair:
+                continue
+            best, avg = pair
+        else:
+            if "scenarios" in row:
+                continue
+            best, avg = row.get("best"), row.get("avg")
+        fr = row.get("failure_rate")
+        lat = row.get("latency_ms")
+        lines.append(f"| {row['method']} | {row['source']} | {_fmt(best, 'best')} | {_fmt(avg, 'avg')} | "
+                     f"{_fmt(fr, 'failure_rate') if fr is not None else '-'} | {_fmt(lat, 'p50') if lat else '-'} |")
+    if not lines:
+        return []
+    return (["", "Published, not ours (measured in KSP with GPT-3.5 or by SpaceGym; a different simulator):", "",
+             "| method | source | best [m] | avg [m] | failure rate | mean latency [ms] |", "|---|---|---|---|---|---|"]
+            + lines)
+
+
+def write_report(out_dir: str | Path, title: str | None = None) -> Path:
+    """Write report.md, results.csv and plots/ from the results file in `out_dir`."""
+    out = Path(out_dir)
+    store = ResultStore(out / "results.jsonl")
+    records = list(store.records().values())
+    if not records:
+        raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
+    _write_csv(records, out / "results.csv")
+    tables = aggregate(records)
+    plots = write_plots(records, tables, out / "plots")
+    env = records[-1].get("environment", {})
+    study = title or records[-1].get("study", out.name)
+    profile = records[-1]["job"]["profile"]
+    lines = [f"# Study: {study}", "",
+             f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} threads, "
+             f"memory cap {profile['memory_gib'] or 'none'} GiB, context {profile['n_ctx']}, latency {profile['latency']}). "
+             f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
+             "Closest approach (CA) in metres, over the continuous trajectory; latency per model decision; "
+             "failure rate = replies without a valid action over model decisions; tok/s = new prompt plus "
+             "completion tokens per second of model time.", ""]
+    for scenario, rows in tables.items():
+        lines += [f"## {scenario.upper()}", ""] + _table(rows) + _published_table(scenario) + [""]
+    lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
+    lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
+    pk = env.get("packages", {})
+    lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _flat(rec: dict[str, Any]) -> dict[str, Any]:
+    job, res = rec["job"], rec.get("result") or {}
+    row = {"key": rec["key"], "status": rec["status"], "error": rec.get("error"), "scenario": job["scenario"],
+           "seed": job["seed"], "subject": job["subject"], "model": job.get("model"), "backend": job.get("backend"),
+           "policy": job.get("policy"), "strategy": job["strategy"], "profile": job["profile"]["name"],
+           "threads": job["profile"]["threads"], "memory_gib": job["profile"]["memory_gib"],
+           "peak_memory_mb": rec.get("peak_memory_mb"), "sha256": (rec.get("operator") or {}).get("sha256"),
+           "finished_at": rec.get("finished_at")}
+    for k, v in res.items():
+        if not isinstance(v, (dict, list)):
+            row[k] = v
+    row["failure_reasons"] = json.dumps(res.get("failure_reasons", {}))
+    return row
+
+
+def _write_csv(records: list[dict[str, Any]], path: Path) -> None:
+    rows = [_flat(r) for r in records]
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def pareto(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of points no other point beats on both axes (lower is better on both)."""
+    keep = []
+    for i, (x, y) in enumerate(points):
+        if not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for j, (x2, y2) in enumerate(points) if j != i):
+            keep.append(i)
+    return sorted(keep, key=lambda i: points[i][0])
+
+
+def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, Any]]], folder: Path) -> list[Path]:
+    """The four comparison figures (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    by_subject: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for rows in tables.values():
+        for row in rows:
+            if row["status"] == "ok":
+                by_subject[f"{row['subject']} {row['strategy']}".replace(" -", "")].append(row)
+    names = sorted(by_subject)
+    avg_ca = [float(np.mean([r["avg"] for r in by_subject[n]])) for n in names]
+    p50 = [max(float(np.median([r["p50"] for r in by_subject[n]])), 0.01) for n in names]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.scatter(p50, avg_ca)
+    for n, x, y in zip(names, p50, avg_ca):
+        ax.annotate(n, (x, y), fontsize=7)
+    front = pareto(list(zip(p50, avg_ca)))
+    ax.plot([p50[i] for i in front], [avg_ca[i] for i in front], "--", color="tab:red", label="Pareto front")
+    ax.set_xscale("log")
+    ax.set_xlabel("decision latency p50 [ms]")
+    ax.set_ylabel("average closest approach [m]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(folder / "closest_vs_latency.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for n in names:
+        row = by_subject[n][0]
+        if row.get("params"):
+            ax.scatter([row["params"] / 1e6], [np.mean([r["avg"] for r in by_subject[n]])], label=n)
+    ax.set_xscale("log")
+    ax.set_xlabel("model parameters [millions]")
+    ax.set_ylabel("average closest approach [m]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(folder / "closest_vs_size.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    paths.append(_distance_plot(records, folder, plt))
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for n in names:
+        lat = [x * 1000 for r in by_subject[n] for x in r.get("latencies", [])]
+        if lat and max(lat) > 1:
+            ax.hist(lat, bins=20, alpha=0.5, label=n)
+    ax.set_xlabel("episode p50 decision latency [ms]")
+    ax.set_ylabel("episodes")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(folder / "latency_hist.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Path:
+    """Distance over time, one line per model or baseline, for the first scenario and seed run."""
+    from agent import transcript as tr
+    from agent.plots import steps_array
+
+    ok = [r for r in records if r["status"] == "ok" and r.get("transcript")]
+    fig, ax = plt.subplots(figsize=(8, 5))
+    if ok:
+        scenario, seed = ok[0]["job"]["scenario"], min(r["job"]["seed"] for r in ok)
+        for r in ok:
+            if r["job"]["scenario"] != scenario or r["job"]["seed"] != seed:
+                continue
+            path = folder.parent / r["transcript"]
+            if not path.exists():
+                continue
+            obs = steps_array(tr.read(path))
+            d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
+            ax.plot(obs[:, 0], d, label=f"{r['job']['subject']} {r['job']['strategy']}".replace(" -", ""))
+        ax.set_title(f"{scenario}, seed {seed}")
+    ax.set_yscale("log")
+    ax.set_xlabel("mission time [s]")
+    ax.set_ylabel("distance [m]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = folder / "distance_over_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

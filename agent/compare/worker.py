@@ -1,0 +1,100 @@
+"""A study worker: one process per batch of episodes that share a model, under the profile's limits.
+
+The memory cap is RLIMIT_AS on this process, set before the model loads, so a model too big for
+the profile fails here, in its own process, and comes back as `out_of_memory` rows instead of
+taking the study down. Threads are set through the environment by the parent before the spawn,
+so OpenMP and BLAS see them at import.
+"""
+from __future__ import annotations
+
+import os
+import resource
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+OOM_WORDS = ("memory", "alloc", "mmap", "failed to load", "cannot allocate", "bad_alloc")
+
+
+def limit_memory(gib: float) -> None:
+    """Cap this process's address space (0 = no cap)."""
+    if gib and gib > 0:
+        cap = int(gib * 2**30)
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, MB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def looks_like_oom(exc: BaseException, capped: bool) -> bool:
+    """Under a cap, a failed allocation shows up as MemoryError or a load error about memory."""
+    if isinstance(exc, MemoryError):
+        return True
+    text = f"{type(exc).__name__}: {exc}".lower()
+    return capped and any(w in text for w in OOM_WORDS)
+
+
+def _operator(job: dict[str, Any]) -> Any:
+    from agent.cli import build_operator
+
+    run = job["run"]
+    if job["policy"]:
+        return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)))
+    return build_operator(model=job["model"], backend=job["backend"], strategy=job["strategy"],
+                          mode=run.get("mode", "constrained"), threads=job["profile"]["threads"] or os.cpu_count(),
+                          n_ctx=job["profile"]["n_ctx"], max_tokens=run.get("max_tokens"),
+                          temperature=float(run.get("temperature", 0.0)))
+
+
+def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) -> None:
+    """Fly `jobs` (same model, same profile) and put one record per episode on `queue`."""
+    gib = float(jobs[0]["profile"]["memory_gib"])
+    capped = gib > 0
+    base = {"worker_pid": os.getpid()}
+
+    def send(job: dict[str, Any], status: str, **fields: Any) -> None:
+        queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
+                   "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **base, **fields})
+
+    try:
+        limit_memory(gib)
+        import sim
+        from agent.loop import run_episode
+
+        load_start = time.perf_counter()
+        operator = _operator(jobs[0])
+        load_s = time.perf_counter() - load_start
+        info = operator.describe()
+    except BaseException as exc:  # noqa: BLE001 - every failure becomes a row, the study goes on
+        status = "out_of_memory" if looks_like_oom(exc, capped) else "error"
+        for job in jobs:
+            send(job, status, error=f"{type(exc).__name__}: {exc}"[:500])
+        return
+
+    for i, job in enumerate(jobs):
+        if os.getppid() != parent_pid:  # the study was killed: stop, do not orphan work
+            return
+        transcript = Path(out_dir) / "transcripts" / (job["key"].replace("|", "__").replace("/", "_").replace("@", "_at_") + ".jsonl")
+        transcript.parent.mkdir(parents=True, exist_ok=True)
+        transcript.unlink(missing_ok=True)
+        try:
+            env = sim.make(job["scenario"], **job["env"])
+            run = job["run"]
+            result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
+                                 burn=run.get("burn"), latency=job["profile"]["latency"],
+                                 on_failure=run.get("on_failure", "coast"), transcript=transcript,
+                                 scenario=job["scenario"])
+        except BaseException as exc:  # noqa: BLE001
+            oom = looks_like_oom(exc, capped)
+            send(job, "out_of_memory" if oom else "error", error=f"{type(exc).__name__}: {exc}"[:500],
+                 traceback=traceback.format_exc()[-2000:])
+            if oom:  # the model does not fit: the rest of this batch would fail the same way
+                for rest in jobs[i + 1:]:
+                    send(rest, "out_of_memory", error="an earlier episode of this model ran out of memory")
+                return
+            continue
+        send(job, "ok", result=result.to_dict(), operator=info, load_seconds=load_s,
+             transcript=str(transcript.relative_to(out_dir)))

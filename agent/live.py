@@ -1,0 +1,48 @@
+"""The live status line of `agent run` and the end-of-run metrics table (rich)."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+from sim import observation as ob
+
+
+def status_line(update: dict[str, Any]) -> Text:
+    """Mission time, distance, relative speed, propellant, last throttle and last latency."""
+    o = update["obs"]
+    d = float(np.linalg.norm(o[ob.EVADER_POS] - o[ob.PURSUER_POS]))
+    v = float(np.linalg.norm(o[ob.EVADER_VEL] - o[ob.PURSUER_VEL]))
+    cmd = update["command"]
+    frame = "body" if cmd.ref_frame == 0 else "inertial"
+    throttle = "(" + ", ".join(f"{x:+.2f}" for x in cmd.throttle) + f") {frame}"
+    lat = update.get("latency")
+    lat_text = "-" if lat is None else f"{lat * 1000:.0f} ms"
+    return Text(
+        f"t {o[ob.TIME]:6.1f} s | distance {d:8.1f} m | rel speed {v:6.2f} m/s | propellant "
+        f"{o[ob.PROPELLANT]:7.1f} | throttle {throttle} | latency {lat_text} | decisions "
+        f"{update['decisions']} ({update['failures']} failed)")
+
+
+def results_table(results: Sequence[Any], title: str = "episode metrics") -> Table:
+    """One row per episode with KSPDG's metrics and the operator's costs."""
+    table = Table(title=title)
+    for col in ("scenario", "seed", "closest [m]", "at [s]", "speed [m/s]", "fuel [kg]", "score",
+                "decisions", "failed", "p50 latency [ms]", "tokens in/out"):
+        table.add_column(col, justify="right")
+    for r in results:
+        table.add_row(
+            r.scenario, str(r.seed), f"{r.closest_approach:.1f}", f"{r.closest_approach_time:.1f}",
+            f"{r.closest_approach_speed:.2f}", f"{r.pursuer_fuel_usage:.1f}", f"{r.weighted_score:.1f}",
+            str(r.decisions), f"{r.failures} ({r.failure_rate:.0%})", f"{r.latency_p50 * 1000:.0f}",
+            f"{r.prompt_tokens}/{r.completion_tokens}")
+    return table
+
+
+def console(quiet: bool = False) -> Console:
+    """Where the CLI writes; quiet runs keep stdout for the table only."""
+    return Console(stderr=False, quiet=quiet)

@@ -1,0 +1,162 @@
+"""The control loop: observe, decide, let the world move on while deciding, then fly the answer.
+
+Timeline of one decision started at mission time t0 (the KSPDG agent's, made explicit):
+1. the operator decides from the observation at t0;
+2. its latency passes in the world (`latency`: "measured" wall time, a fixed figure in ms, or
+   "none") while the *previous* command is still held, as the paper's agent held it;
+3. the new command is held from its arrival until the next decision's answer arrives, but fires
+   for at most `burn` seconds (None: no limit); a failed reply coasts or holds (`on_failure`);
+4. the next decision starts at t0 + `interval`, or at once if the answer came later than that.
+A slow model therefore flies stale commands for longer: that is the cost the comparison measures.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from agent.operator import COAST, Command, Operator, OperatorDecision, action_dict  # noqa: F401
+from agent.results import EpisodeResult, summarise
+from agent.transcript import TranscriptWriter
+
+MAX_STEP = 10.0  # KSPDG's longest burn per step
+
+
+def parse_latency(latency: str | float | None) -> Callable[[OperatorDecision], float]:
+    """`measured` | FIXED_MS | `none` -> seconds to charge per decision; bad values say what is allowed."""
+    if latency is None or (isinstance(latency, str) and latency.strip().lower() == "none"):
+        return lambda d: 0.0
+    if isinstance(latency, str) and latency.strip().lower() == "measured":
+        return lambda d: float(d.latency_s)
+    try:
+        ms = float(latency)
+    except (TypeError, ValueError):
+        raise ValueError(f"latency {latency!r} is not valid; use 'measured', 'none' or milliseconds, e.g. 500") from None
+    if not math.isfinite(ms) or ms < 0:
+        raise ValueError(f"latency {latency!r} must be a finite number of milliseconds >= 0")
+    return lambda d: ms / 1000.0
+
+
+class _Flight:
+    """Holds a command in the env over time, honouring the burn limit and KSPDG's 10 s step cap."""
+
+    def __init__(self, env: Any, burn: float | None, on_step: Callable[[np.ndarray, Command], None]) -> None:
+        self.env, self.burn, self.on_step = env, burn, on_step
+        self.command, self.age = COAST, 0.0
+        self.done, self.info, self.obs = False, {}, None
+        self.terminated = False
+
+    def start(self, command: Command) -> None:
+        self.command, self.age = command, 0.0
+
+    def advance(self, duration: float) -> None:
+        """Let `duration` seconds of mission time pass, firing the held command while allowed."""
+        remaining = duration
+        while remaining > 1e-9 and not self.done:
+            firing = self.burn is None or self.age < self.burn - 1e-9
+            chunk = min(remaining, MAX_STEP)
+            if firing and self.burn is not None:
+                chunk = min(chunk, self.burn - self.age)
+            command = self.command if firing else COAST
+            obs, _, terminated, truncated, info = self.env.step(command.kspdg_action(chunk))
+            self.obs, self.info = obs, info
+            self.done = bool(terminated or truncated)
+            self.terminated = bool(terminated)
+            self.age += chunk
+            remaining -= chunk
+            self.on_step(obs, command)
+
+
+def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interval: float = 5.0,
+                burn: float | None = None, latency: str | float | None = "measured",
+                on_failure: str = "coast", transcript: str | TranscriptWriter | None = None,
+                on_update: Callable[[dict[str, Any]], None] | None = None,
+                scenario: str | None = None) -> EpisodeResult:
+    """Fly one episode to its end (capture or timeout) and return its metrics.
+
+    Nothing a backend returns ends the episode early: a failed reply is a coast (or hold) and a
+    counted failure. The transcript, if given, gets every decision the moment it is made.
+    """
+    if not (isinstance(interval, (int, float)) and math.isfinite(interval) and interval > 0):
+        raise ValueError(f"interval {interval!r} must be a positive number of seconds")
+    if burn is not None and not (math.isfinite(burn) and burn > 0):
+        raise ValueError(f"burn {burn!r} must be a positive number of seconds, or None for no limit")
+    if on_failure not in ("coast", "hold"):
+        raise ValueError(f"on_failure {on_failure!r} is not valid; use 'coast' or 'hold'")
+    charge = parse_latency(latency)
+    scenario = scenario or _scenario_name(env)
+    writer = TranscriptWriter(transcript) if isinstance(transcript, (str, bytes)) or hasattr(transcript, "__fspath__") else transcript
+
+    wall_start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    operator.reset()
+    decisions: list[OperatorDecision] = []
+    charged: list[float] = []
+    state = {"latency": None, "command": COAST}
+
+    def on_step(o: np.ndarray, command: Command) -> None:
+        if writer:
+            writer.write({"type": "step", "t": float(o[0]), "obs": o, "throttle": list(command.throttle),
+                          "ref_frame": command.ref_frame})
+        if on_update:
+            on_update({"obs": o, "command": command, "latency": state["latency"], "decisions": len(decisions),
+                       "failures": sum(d.command is None for d in decisions)})
+
+    flight = _Flight(env, burn, on_step)
+    flight.obs, flight.info = obs, info
+    if writer:
+        writer.write({"type": "header", "scenario": scenario, "seed": seed, "operator": operator.describe(),
+                      "interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure})
+        writer.write({"type": "step", "t": float(obs[0]), "obs": obs, "throttle": [0.0, 0.0, 0.0], "ref_frame": 0})
+    try:
+        while not flight.done:
+            t0 = float(flight.obs[0])
+            decision = operator.decide(np.array(flight.obs, copy=True))
+            cost = charge(decision)
+            decisions.append(decision)
+            charged.append(cost)
+            state["latency"] = decision.latency_s
+            if writer:
+                writer.write(_decision_record(len(decisions), t0, flight.obs, decision, cost))
+            flight.advance(cost)  # the world moves on while the model thinks
+            if flight.done:
+                break
+            if decision.command is not None:
+                flight.start(decision.command)
+            elif on_failure == "coast":
+                flight.start(COAST)
+            state["command"] = flight.command
+            flight.advance(max(t0 + interval - float(flight.obs[0]), 0.0))
+    finally:
+        info = flight.info
+        result = summarise(
+            scenario=scenario, seed=seed, operator=operator.name, info=info,
+            mission_time=float(flight.obs[0]), captured=flight.terminated, decisions=decisions,
+            charged=charged, wall_time=time.perf_counter() - wall_start,
+            extra={"interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure,
+                   "complete": flight.done})
+        if writer:
+            writer.write({"type": "result", **result.to_dict()})
+            if writer is not transcript:
+                writer.close()
+    return result
+
+
+def _scenario_name(env: Any) -> str:
+    """The scenario's name as sim.make knows it (pe1_e3_i3), whatever wrapper the env wears."""
+    inner = getattr(env, "unwrapped", env)
+    sc = getattr(inner, "scenario", None)
+    return str(getattr(sc, "name", sc) or getattr(getattr(env, "spec", None), "id", "unknown"))
+
+
+def _decision_record(index: int, t0: float, obs: np.ndarray, d: OperatorDecision, charged: float) -> dict[str, Any]:
+    return {
+        "type": "decision", "index": index, "t": t0, "observation": obs, "source": d.source,
+        "messages": d.new_messages, "text": d.text, "action": d.action,
+        "command": None if d.command is None else {"throttle": list(d.command.throttle), "ref_frame": d.command.ref_frame},
+        "error": d.error, "latency_s": d.latency_s, "charged_s": charged,
+        "prompt_tokens": d.prompt_tokens, "cached_tokens": d.cached_tokens, "completion_tokens": d.completion_tokens,
+    }

@@ -1,0 +1,81 @@
+"""The two figures of a run, from its transcript's step records (paper Fig. 3 style).
+
+`distance.png`: distance and relative speed over mission time. `trajectory.png`: both vessels'
+paths in the inertial frame, and the pursuer's path as seen from the evader, where the approach
+is visible at all (in the inertial frame the two 500 km arcs lie on top of each other).
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim import observation as ob
+
+
+def steps_array(records: Iterable[dict[str, Any]]) -> np.ndarray:
+    """The (n, 15) observations of a transcript's `step` records, in time order."""
+    rows = [r["obs"] for r in records if r.get("type") == "step"]
+    if not rows:
+        raise ValueError("the transcript has no step records to plot")
+    return np.asarray(rows, dtype=float)
+
+
+def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path]:
+    """Write distance.png and trajectory.png for one episode; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t = obs[:, ob.TIME]
+    rel = obs[:, ob.EVADER_POS] - obs[:, ob.PURSUER_POS]
+    vrel = obs[:, ob.EVADER_VEL] - obs[:, ob.PURSUER_VEL]
+    dist = np.linalg.norm(rel, axis=1)
+    speed = np.linalg.norm(vrel, axis=1)
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a1.plot(t, dist, color="tab:blue")
+    for i, label in enumerate("xyz"):
+        a1.plot(t, -rel[:, i], lw=0.8, alpha=0.7, label=f"relative {label} (pursuer - evader)")
+    a1.set_ylabel("distance / relative position [m]")
+    a1.legend(fontsize=7)
+    a1.grid(alpha=0.3)
+    a2.plot(t, speed, color="tab:red")
+    a2.set_ylabel("relative speed [m/s]")
+    a2.set_xlabel("mission time [s]")
+    a2.grid(alpha=0.3)
+    fig.suptitle(title or "distance and relative speed")
+    fig.tight_layout()
+    p1 = out / "distance.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+
+    fig = plt.figure(figsize=(11, 5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    for sl, name in ((ob.PURSUER_POS, "pursuer"), (ob.EVADER_POS, "evader")):
+        p = obs[:, sl] / 1000.0
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], label=name)
+    ax.set_xlabel("x [km]")
+    ax.set_ylabel("y [km]")
+    ax.set_zlabel("z [km]")
+    ax.set_title("inertial frame")
+    ax.legend()
+    ax2 = fig.add_subplot(1, 2, 2, projection="3d")
+    ax2.plot(-rel[:, 0], -rel[:, 1], -rel[:, 2], color="tab:blue", label="pursuer")
+    ax2.scatter([0], [0], [0], color="tab:orange", label="evader")
+    ax2.set_xlabel("x [m]")
+    ax2.set_ylabel("y [m]")
+    ax2.set_zlabel("z [m]")
+    ax2.set_title("relative to the evader")
+    ax2.legend()
+    fig.suptitle(title or "trajectories")
+    fig.tight_layout()
+    p2 = out / "trajectory.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]

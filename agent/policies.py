@@ -1,0 +1,77 @@
+"""Non-language baselines behind the operator interface, so they share loop, transcripts and tables.
+
+- `naive`: full forward throttle; the pursuer's forward axis tracks the evader, so this is full
+  throttle toward the evader (SpaceGym's naive agent).
+- `predictive`: the paper's few-shot rules applied at every decision with no model: what the LLM
+  is told to do, flown perfectly. Its gap to a model is the model's own contribution.
+- `lambert`: see `agent.lambert`.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from agent.features import observe
+from agent.fewshot import FewShotSchedule
+from agent.operator import BODY, INERTIAL, Command, OperatorDecision
+
+
+class NaivePolicy:
+    """Full throttle toward the evader at every decision."""
+
+    name = "naive"
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def describe(self) -> dict[str, Any]:
+        return {"policy": self.name}
+
+    def decide(self, observation: np.ndarray) -> OperatorDecision:
+        return OperatorDecision(command=Command((1.0, 0.0, 0.0), BODY), source="policy", latency_s=0.0,
+                                action={"throttle": [1.0, 0.0, 0.0], "frame": "body"})
+
+
+class PredictivePolicy:
+    """The few-shot schedule's latest rule, recomputed from the current state at every decision."""
+
+    name = "predictive"
+
+    def __init__(self, schedule: FewShotSchedule | None = None, horizon: float = 300.0) -> None:
+        self.schedule = schedule or FewShotSchedule()
+        self.horizon = horizon
+
+    def reset(self) -> None:
+        self.schedule.reset()
+
+    def describe(self) -> dict[str, Any]:
+        return {"policy": self.name, "rules": [r.name for r in self.schedule.responses]}
+
+    def decide(self, observation: np.ndarray) -> OperatorDecision:
+        start = time.perf_counter()
+        features = observe(observation, self.horizon)
+        self.schedule.check(features)
+        rule = self.schedule.latest
+        throttle = rule.throttle(features) if rule is not None else np.zeros(3)
+        return OperatorDecision(
+            command=Command(tuple(float(x) for x in throttle), INERTIAL), source="policy",
+            latency_s=time.perf_counter() - start,
+            action={"throttle": [float(x) for x in throttle], "rule": rule.name if rule else None})
+
+
+POLICIES = ("naive", "predictive", "lambert")
+
+
+def make_policy(name: str, **options: Any) -> Any:
+    """A baseline by name; unknown names list the choices."""
+    if name == "naive":
+        return NaivePolicy()
+    if name == "predictive":
+        return PredictivePolicy(**options)
+    if name == "lambert":
+        from agent.lambert import LambertPolicy
+
+        return LambertPolicy(**options)
+    raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")

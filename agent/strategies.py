@@ -1,0 +1,108 @@
+"""The paper's prompting strategies as named, composable choices (`augmented+fewshot`, `cot`, ...).
+
+A `Strategy` says which system prompt, which observation text, which action format and whether
+the manual few-shot replies are used; the operator does the rest. Parsing a spec checks the
+combination once, so a typo fails before a model is loaded.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agent import prompts
+from agent.features import Features
+
+STYLES = ("raw", "verbose", "compact", "cot", "finetuned")
+
+# token -> what it sets; "augmented" is the paper's verbose style, "compact" the same facts, shorter.
+TOKENS = {
+    "baseline": {"style": "raw"},
+    "augmented": {"style": "verbose"},
+    "verbose": {"style": "verbose"},
+    "compact": {"style": "compact"},
+    "augmented:compact": {"style": "compact"},
+    "augmented:verbose": {"style": "verbose"},
+    "fewshot": {"fewshot": True},
+    "cot": {"style": "cot"},
+    "finetuned": {"style": "finetuned"},
+    "reasoning": {"reasoning": True},
+}
+
+
+class StrategyError(ValueError):
+    """A strategy spec that names an unknown part or an impossible combination."""
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """One way of prompting: observation style, few-shot replies, action format, reasoning."""
+
+    style: str = "verbose"
+    fewshot: bool = False
+    reasoning: bool = False
+
+    @property
+    def name(self) -> str:
+        """The canonical spec, e.g. `augmented+fewshot`; parse(name) gives this strategy back."""
+        base = {"raw": "baseline", "verbose": "augmented", "compact": "compact"}.get(self.style, self.style)
+        parts = [base] + (["fewshot"] if self.fewshot else []) + (["reasoning"] if self.reasoning and self.style != "cot" else [])
+        return "+".join(parts)
+
+    @property
+    def action_name(self) -> str:
+        """The function the model calls: the paper's CoT and fine-tuned agents used discrete actions."""
+        return "perform_action" if self.style in ("cot", "finetuned") else "apply_throttle"
+
+    @property
+    def wants_reasoning(self) -> bool:
+        """Whether the reply grammar starts with a bounded reasoning string (always for CoT)."""
+        return self.reasoning or self.style == "cot"
+
+    def system_prompt(self, instructions: str | None = None) -> str:
+        """The system message; `instructions` (free mode) tells the model how to write its call."""
+        text = {"cot": prompts.COT_SYSTEM, "finetuned": prompts.FINETUNED_SYSTEM}.get(self.style, prompts.GENERAL_SYSTEM)
+        if self.style == "compact":
+            text += prompts.COMPACT_LEGEND
+        if instructions:
+            text += " " + instructions
+        return text
+
+    def user_message(self, features: Features, first: bool) -> str:
+        """The observation as this strategy words it; `first` marks the episode's first message."""
+        if self.style == "cot":
+            return prompts.cot_message(features, with_example=first)
+        if self.style == "verbose":
+            return prompts.verbose_observation(features)
+        if self.style == "compact":
+            return prompts.compact_observation(features)
+        text = prompts.raw_observation(features)
+        if self.style == "finetuned":
+            text += "\nrelative position to the evader (x,y,z): " + prompts.vec(features.relative.position, 1) + " [m]"
+        return text
+
+    @property
+    def pins_first_message(self) -> bool:
+        """The CoT example lives in the first user message, so trimming must keep it."""
+        return self.style == "cot"
+
+
+def parse(spec: str | Strategy) -> Strategy:
+    """`augmented+fewshot` -> Strategy; unknown parts and impossible mixes fail with the choices."""
+    if isinstance(spec, Strategy):
+        return spec
+    settings: dict = {}
+    for token in [t.strip().lower() for t in str(spec).split("+") if t.strip()]:
+        if token not in TOKENS:
+            raise StrategyError(
+                f"unknown strategy part {token!r} in {spec!r}; choose from {', '.join(TOKENS)} joined by '+', "
+                "e.g. augmented+fewshot")
+        for key, value in TOKENS[token].items():
+            if key == "style" and settings.get("style", value) != value:
+                raise StrategyError(f"strategy {spec!r} names two observation styles ({settings['style']}, {value}); pick one")
+            settings[key] = value
+    if not settings:
+        raise StrategyError("empty strategy; try augmented+fewshot, cot, finetuned or baseline")
+    strategy = Strategy(**{"style": "verbose", **settings})
+    if strategy.fewshot and strategy.action_name != "apply_throttle":
+        raise StrategyError(f"fewshot replies apply an inertial throttle; they combine with baseline, augmented "
+                            f"or compact, not with {strategy.style}")
+    return strategy

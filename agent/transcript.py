@@ -1,0 +1,87 @@
+"""JSONL transcripts: one line per event, flushed as written, so a killed run keeps its decisions.
+
+Lines carry a `type`: `header` (what flew, where), `decision` (observation, new messages, reply,
+action, error, latency, tokens), `step` (the observation after each simulator step, for plots) and
+`result` (the episode's metrics). Secrets never reach the file: the OpenAI key is redacted from
+every string on the way out, whatever put it there.
+"""
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+SECRET_ENV = ("OPENAI_API_KEY",)
+
+
+def _secrets() -> list[str]:
+    return [v for k in SECRET_ENV if (v := os.environ.get(k)) and len(v) >= 8]
+
+
+def _plain(obj: Any, secrets: list[str]) -> Any:
+    """JSON-ready data: numpy to lists/floats, secrets replaced by a marker."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v, secrets) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v, secrets) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist(), secrets)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, str):
+        for s in secrets:
+            obj = obj.replace(s, "[redacted]")
+        return obj
+    return obj
+
+
+def to_json_line(record: dict[str, Any]) -> str:
+    """One record as a JSON line, redacted."""
+    return json.dumps(_plain(record, _secrets()), allow_nan=True) + "\n"
+
+
+class TranscriptWriter:
+    """Appends records to a JSONL file and flushes each one, so nothing finished is ever lost."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")
+
+    def write(self, record: dict[str, Any]) -> None:
+        """Write one record now (flushed to the OS before returning)."""
+        if self._file is None:
+            raise ValueError(f"transcript {self.path} is closed")
+        self._file.write(to_json_line(record))
+        self._file.flush()
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "TranscriptWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read(path: str | Path) -> Iterator[dict[str, Any]]:
+    """The records of a transcript; a last line cut short by a kill is skipped, not an error."""
+    with open(path, encoding="utf-8") as f:
+        for number, line in enumerate(f, 1):
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError:
+                if f.readline():  # a bad line in the middle is corruption, not a cut-off end
+                    raise ValueError(f"{path}: line {number} is not JSON; the transcript is damaged") from None
+                return

@@ -1,0 +1,106 @@
+"""Each strategy builds the prompt the paper describes, with the right numbers in it."""
+import re
+
+import numpy as np
+import pytest
+
+import sim
+from agent import prompts
+from agent.features import observe
+from agent.strategies import StrategyError, parse
+from sim import predict
+
+
+def _numbers(line: str) -> list[float]:
+    return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?(?:e-?\d+)?", line)]
+
+
+def _line(text: str, start: str) -> str:
+    hits = [ln for ln in text.splitlines() if ln.startswith(start)]
+    assert hits, f"no line starting with {start!r} in:\n{text}"
+    return hits[0]
+
+
+@pytest.fixture(scope="module")
+def obs():
+    env = sim.make("pe1_e1_i3")
+    o, _ = env.reset(seed=0)
+    o, *_ = env.step([1.0, 0.0, 0.0, 10.0])  # make the closing speed non-trivial
+    return o
+
+
+def test_augmented_verbose_prompt_carries_the_papers_numbers(obs):
+    f = observe(obs)
+    text = parse("augmented").user_message(f, first=True)
+    r_p, r_e = obs[3:6], obs[9:12]
+    rel = r_e - r_p
+    d = np.linalg.norm(rel)
+    assert _numbers(_line(text, "distance:"))[0] == pytest.approx(d, abs=0.05)
+    # The paper prints relative position as pursuer minus evader.
+    assert _numbers(_line(text, "relative position (pursuer"))[0:3] == pytest.approx(list(-rel), abs=0.05)
+    assert _numbers(_line(text, "direction to accelerate to approach evader:")) == pytest.approx(list(rel / d), abs=0.005)
+    ca = predict.closest_approach(obs[3:6], obs[6:9], obs[9:12], obs[12:15], horizon=300.0)
+    u1 = np.asarray(ca.relative_position) / np.linalg.norm(ca.relative_position)
+    assert _numbers(_line(text, "direction to accelerate to approach evader at closest"))[-3:] == pytest.approx(list(u1), abs=0.005)
+    assert _numbers(_line(text, "distance at closest approach:"))[0] == pytest.approx(float(ca.distance), abs=0.05)
+    assert f"happens at time {float(ca.time):.0f}s" in text
+    assert float(ca.distance) < d  # closing after the burn: the prediction is ahead of us
+
+
+def test_compact_style_has_the_same_facts_in_far_fewer_characters(obs):
+    f = observe(obs)
+    verbose = parse("augmented").user_message(f, first=True)
+    compact = parse("compact").user_message(f, first=True)
+    assert len(compact) < len(verbose) / 4
+    assert f"d {f.relative.distance:.0f}" in compact
+    assert f"closest in {f.t1:.0f}s" in compact
+    u1 = _numbers(compact.split("u1")[1])
+    assert u1 == pytest.approx(list(f.u1), abs=0.005)
+
+
+def test_baseline_is_the_raw_observation_without_derived_facts(obs):
+    text = parse("baseline").user_message(observe(obs), first=True)
+    assert _numbers(_line(text, "pursuer position"))[-3:] == pytest.approx(list(obs[3:6]), abs=0.05)
+    assert _numbers(_line(text, "evader velocity"))[-3:] == pytest.approx(list(obs[12:15]), abs=0.005)
+    assert "closest approach" not in text and "direction" not in text
+
+
+def test_cot_carries_the_worked_example_once_and_a_vessel_frame_prograde(obs):
+    s = parse("cot")
+    f = observe(obs)
+    first, later = s.user_message(f, first=True), s.user_message(f, first=False)
+    assert "Now answer the following question" in first and prompts.COT_EXAMPLE_REPLY in first
+    assert "Now answer" not in later and later.startswith("Given these observations")
+    prograde = _numbers(later.split("prograde:")[1])
+    # Vessel frame (x right, y target, z up): pursuer velocity relative to the evader.
+    body = sim.frames.to_body(obs[6:9] - obs[12:15], sim.frames.body_axes(obs[3:6], obs[6:9], obs[9:12]))
+    expected = np.array([body[1], body[0], -body[2]]) / np.linalg.norm(body)
+    assert prograde == pytest.approx(list(expected), abs=0.005)
+    assert s.action_name == "perform_action" and s.wants_reasoning
+    assert "Reason step-by-step" in s.system_prompt()
+
+
+def test_finetuned_uses_the_short_system_prompt_and_discrete_actions():
+    s = parse("finetuned")
+    assert s.system_prompt().startswith("You operate as an autonomous agent controlling a pursuit spacecraft.")
+    assert "As a hint you should accelerate in the direction of the relative position" in s.system_prompt()
+    assert s.action_name == "perform_action" and not s.wants_reasoning
+
+
+@pytest.mark.parametrize("spec,name", [("augmented+fewshot", "augmented+fewshot"), ("AUGMENTED + FEWSHOT", "augmented+fewshot"),
+                                       ("augmented:compact+fewshot", "compact+fewshot"), ("baseline", "baseline"),
+                                       ("cot", "cot"), ("compact+reasoning", "compact+reasoning")])
+def test_strategy_names_round_trip(spec, name):
+    assert parse(spec).name == name
+    assert parse(parse(spec).name) == parse(spec)
+
+
+@pytest.mark.parametrize("spec,message", [
+    ("augmnted", "unknown strategy part 'augmnted'"),
+    ("cot+fewshot", "fewshot replies apply an inertial throttle"),
+    ("augmented+compact", "names two observation styles"),
+    ("", "empty strategy"),
+])
+def test_bad_strategy_specs_name_the_problem(spec, message):
+    with pytest.raises(StrategyError, match=re.escape(message)):
+        parse(spec)

@@ -1,0 +1,64 @@
+"""The `agent` command as a user meets it: outputs on disk, one-line errors, exit codes."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agent.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def agent(*args, env=None):
+    """Run the installed console script, as a user would."""
+    exe = Path(sys.executable).with_name("agent")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, cwd=ROOT, timeout=600,
+                          env={**os.environ, **(env or {})})
+
+
+def test_run_a_baseline_writes_transcript_result_and_two_plots(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--policy", "naive", "--scenario", "pe1_e1_i3", "--episodes", "2", "--seed", "3",
+                 "--out", str(out), "--quiet"]) == 0
+    for seed in (3, 4):
+        folder = out / f"pe1_e1_i3_seed{seed}"
+        result = json.loads((folder / "result.json").read_text())
+        assert result["seed"] == seed and result["operator"] == "naive"
+        assert 0 < result["closest_approach"] < 2700
+        assert (folder / "distance.png").stat().st_size > 10_000
+        assert (folder / "trajectory.png").stat().st_size > 10_000
+        lines = (folder / "transcript.jsonl").read_text().splitlines()
+        assert json.loads(lines[0])["type"] == "header" and json.loads(lines[-1])["type"] == "result"
+    assert len((out / "results.jsonl").read_text().splitlines()) == 2
+
+
+def test_replay_prints_and_plots_a_finished_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    main(["run", "--policy", "predictive", "--scenario", "pe1_e3_i3", "--out", str(out), "--quiet"])
+    transcript = out / "pe1_e3_i3_seed0" / "transcript.jsonl"
+    plots = tmp_path / "replay"
+    capsys.readouterr()
+    assert main(["replay", str(transcript), "--out", str(plots)]) == 0
+    printed = capsys.readouterr().out
+    assert "closest_approach" in printed and "decisions" in printed
+    assert (plots / "distance.png").exists() and (plots / "trajectory.png").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run", "--scenario", "pe9_e1_i1", "--policy", "naive"], "pe1_e1_i1"),
+    (["run", "--strategy", "augmnted", "--model", "smollm2-135m"], "unknown strategy part 'augmnted'"),
+    (["run", "--model", "no-such-model"], "no-such-model"),
+    (["run", "--model", "/nowhere/mistral.gguf", "--backend", "llamacpp"], "/nowhere/mistral.gguf"),
+    (["run", "--latency", "soon", "--policy", "naive"], "latency 'soon' is not valid"),
+    (["replay", "/nowhere/transcript.jsonl"], "no transcript at /nowhere/transcript.jsonl"),
+])
+def test_user_errors_print_one_line_naming_the_fix_and_exit_2(args, message):
+    proc = agent(*args)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert message in lines[0]
+    assert "Traceback" not in proc.stderr
