@@ -1,7 +1,7 @@
 """The array core shared by the single and the batched environment.
 
 One episode's complete state is a float64 row (layout below); :func:`step_env` advances one row by
-one KSPDG action and :func:`step_many` advances many rows in parallel with the very same code, so
+one KSPDG action and :func:`step_rows` advances many rows with the very same code, so
 the two environments agree bit for bit. Everything here is scalar loops compiled by numba.
 
 How a step is simulated
@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim import constants as C
-from sim._jit import njit, prange
+from sim._jit import njit
 from sim.evaders import E2, E3, E4, SEGMENT_FIELDS, draw_e2_segments, evader_flow, evader_force
 from sim.frames import axes_scalar, ntw_scalar
 from sim.kepler import kepler_scalar
@@ -543,16 +543,13 @@ def _e2_start(S: NDArray, buf: NDArray) -> None:
 
 
 @njit
-def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, buf: NDArray) -> None:
-    """Run the world from S[T] to t_end holding the pursuer's body-frame forces ``fb``."""
-    K = np.empty((7, 12))
-    y0 = np.empty(12)
-    y1 = np.empty(12)
-    yt = np.empty(12)
-    ye = np.empty(12)
-    c = np.empty((3, 6))
-    W = np.empty((6, 3))
-    x = np.zeros(NCTX)
+def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, buf: NDArray,
+             K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray, x: NDArray) -> None:
+    """Run the world from S[T] to t_end holding the pursuer's body-frame forces ``fb``.
+
+    K..x are scratch arrays (see :func:`_scratch`), allocated once per batch rather than per row.
+    """
+    x[:] = 0.0
     pol = int(P[P_POLICY])
     vex = P[P_VEX]
     guard = 0
@@ -637,8 +634,11 @@ def write_outputs(S: NDArray, P: NDArray, obs: NDArray, info: NDArray) -> None:
     info[3] = S[CA_F]
     info[4] = S[PROP0_P] - S[PROP_P]
     info[5] = S[PROP0_E] - S[PROP_E]
-    f = max(S[CA_F], 0.0)
-    info[6] = (0.1 * S[CA_D]) ** 2.0 + (0.5 * S[CA_V]) ** 1.5 + (0.1 * f) ** 1.25 + (0.01 * S[CA_T]) ** 1.0
+    # weighted_score (0.1 d)^2 + (0.5 v)^1.5 + (0.1 f)^1.25 + (0.01 t), powers via sqrt (cheaper than pow)
+    d = 0.1 * S[CA_D]
+    v = 0.5 * S[CA_V]
+    f = 0.1 * max(S[CA_F], 0.0)
+    info[6] = d * d + v * math.sqrt(v) + f * math.sqrt(math.sqrt(f)) + 0.01 * S[CA_T]
 
 
 @njit
@@ -671,9 +671,25 @@ def body_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float, f
 
 
 @njit
+def _scratch() -> tuple:
+    ws = np.empty(84 + 48 + 18 + 18 + NCTX)  # one allocation for all scratch arrays
+    return (
+        ws[0:84].reshape((7, 12)), ws[84:96], ws[96:108], ws[108:120], ws[120:132],
+        ws[132:150].reshape((3, 6)), ws[150:168].reshape((6, 3)), ws[168 : 168 + NCTX],
+    )
+
+
+@njit
 def step_env(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray) -> None:
     """Apply one (already validated) command to the state row S in place, then write obs and info."""
-    if S[DONE] == 0.0:
+    K, y0, y1, yt, ye, c, W, x = _scratch()
+    _step(S, P, cmd, buf, obs, info, K, y0, y1, yt, ye, c, W, x)
+
+
+@njit
+def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray,
+          K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray, x: NDArray) -> None:
+    if S[DONE] == 0.0 and cmd[3] > 0.0:
         tf, tr, td = body_throttle(S, P, cmd)
         ff = _axis_throttle_force(tf, P[P_FF], P[P_FB])
         fr = _axis_throttle_force(tr, P[P_FR], P[P_FL])
@@ -683,18 +699,23 @@ def step_env(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, i
         t_end = S[T] + cmd[3]
         if t_end >= timeout - 1e-9:
             t_end = timeout
-        _advance(S, P, (ff, fr, fd), mdot, t_end, buf)
+        _advance(S, P, (ff, fr, fd), mdot, t_end, buf, K, y0, y1, yt, ye, c, W, x)
         if S[DONE] == 0.0 and S[T] >= timeout - 1e-9:
             S[DONE] = 2.0
     write_outputs(S, P, obs, info)
 
 
-@njit(parallel=True)
-def step_many(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, live: NDArray, obs: NDArray, info: NDArray) -> None:
-    """step_env on every row i with live[i] (others only report), in parallel over rows."""
-    for i in prange(S.shape[0]):
+@njit
+def step_rows(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, live: NDArray, obs: NDArray, info: NDArray) -> None:
+    """step_env on every row i with live[i] (the others only report their outputs).
+
+    Compiled without the GIL, so the batched env runs slices of rows on several Python threads.
+    (numba's own ``parallel=True`` was tried: on a loaded 2-core machine its OpenMP barrier made a
+    step ten times slower than one thread; plain threads wait passively and degrade gracefully.)"""
+    K, y0, y1, yt, ye, c, W, x = _scratch()
+    for i in range(S.shape[0]):
         if live[i]:
-            step_env(S[i], P, cmd[i], buf[i], obs[i], info[i])
+            _step(S[i], P, cmd[i], buf[i], obs[i], info[i], K, y0, y1, yt, ye, c, W, x)
         else:
             write_outputs(S[i], P, obs[i], info[i])
 

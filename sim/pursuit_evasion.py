@@ -344,7 +344,7 @@ class PursuitEvasionEnv(gym.Env):
         if self.config.uses_e2:
             self._buf = D.ensure_e2_coverage(self._state, self._buf, self.np_random, d)
         D.step_env(self._state, self._params, cmd, self._buf, self._obs, self._info)
-        done = self._state[D.DONE]
+        done = float(self._state[D.DONE])
         info = self._make_info()
         reward = -info["weighted_score"] if done != 0.0 else 0.0
         return self._obs.copy(), reward, done == 1.0, done == 2.0, info

@@ -4,6 +4,10 @@ Every row runs the very code of the single environment (``sim.dynamics.step_env`
 and spread over the CPU cores, so for the same seeds the trajectories equal the single env's.
 Seeding follows ``SyncVectorEnv``: ``reset(seed=s)`` seeds row i with ``s + i``.
 
+Rows are split into slices stepped on a small thread pool (one thread per core; the compiled
+kernel releases the GIL) when there are at least ``PARALLEL_MIN_ENVS`` of them, or as the
+``parallel`` argument says (``True``, ``False`` or a thread count).
+
 Autoreset: ``"next_step"`` (Gymnasium's default) resets a finished row on the following ``step``
 and ignores that row's action; ``"disabled"`` freezes finished rows (they report their final
 observation, reward 0 and stay terminated/truncated) until ``reset(options={"reset_mask": m})``,
@@ -12,7 +16,9 @@ which is what a sweep that runs every episode to its end wants.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -36,7 +42,9 @@ from sim.pursuit_evasion import (
 )
 from sim.scenarios import Scenario
 
-__all__ = ["PursuitEvasionVectorEnv"]
+__all__ = ["PursuitEvasionVectorEnv", "PARALLEL_MIN_ENVS"]
+
+PARALLEL_MIN_ENVS = 128  # below this many rows a step runs on one thread
 
 _MODES = {
     "next_step": AutoresetMode.NEXT_STEP,
@@ -55,6 +63,7 @@ class PursuitEvasionVectorEnv(VectorEnv):
         num_envs: int = 1,
         *,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        parallel: bool | int | None = None,
         **options: Any,
     ) -> None:
         unknown = [k for k in options if k not in ENV_OPTIONS or k == "render_mode"]
@@ -69,6 +78,16 @@ class PursuitEvasionVectorEnv(VectorEnv):
         self.config = ScenarioConfig(scenario, **options)
         self.scenario = self.config.scenario
         self.num_envs = int(num_envs)
+        if parallel is None:  # threads pay off only when each step has enough rows to share out
+            threads = (os.cpu_count() or 1) if self.num_envs >= PARALLEL_MIN_ENVS else 1
+        elif isinstance(parallel, bool):
+            threads = (os.cpu_count() or 1) if parallel else 1
+        elif isinstance(parallel, (int, np.integer)) and parallel >= 1:
+            threads = int(parallel)
+        else:
+            raise ValueError(f"parallel must be True, False, None (automatic) or a thread count >= 1, got {parallel!r}")
+        self.threads = max(1, min(threads, self.num_envs))
+        self._pool: ThreadPoolExecutor | None = None
         self.single_observation_space = observation_space()
         self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -157,7 +176,7 @@ class PursuitEvasionVectorEnv(VectorEnv):
             for i in np.flatnonzero(need):
                 self._top_up(int(i), float(cmd[i, 3]))
         self._cmd[:] = cmd
-        D.step_many(self._S, self._params, self._cmd, self._buf, live, self._obs, self._info)
+        self._run_kernel(live)
         done = self._S[:, D.DONE]
         terminated = done == 1.0
         truncated = done == 2.0
@@ -231,6 +250,24 @@ class PursuitEvasionVectorEnv(VectorEnv):
             raise ValueError(f"{field}[{i}] must be one of {_allowed(table)}; got {arr[i]!r}")
         return a
 
+    def _run_kernel(self, live: NDArray[np.bool_]) -> None:
+        args = (self._S, self._params, self._cmd, self._buf, live, self._obs, self._info)
+        if self.threads == 1:
+            D.step_rows(*args)
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.threads - 1, thread_name_prefix="sim-vector")
+        S, P, cmd, buf, _, obs, info = args
+        edges = np.linspace(0, self.num_envs, self.threads + 1).astype(int)
+        futures = [
+            self._pool.submit(D.step_rows, S[a:b], P, cmd[a:b], buf[a:b], live[a:b], obs[a:b], info[a:b])
+            for a, b in zip(edges[1:-1], edges[2:])
+        ]
+        a, b = edges[0], edges[1]
+        D.step_rows(S[a:b], P, cmd[a:b], buf[a:b], live[a:b], obs[a:b], info[a:b])
+        for f in futures:
+            f.result()
+
     # -- helpers ------------------------------------------------------------------------------
 
     def _infos(self) -> dict[str, NDArray]:
@@ -247,4 +284,7 @@ class PursuitEvasionVectorEnv(VectorEnv):
         return self._S.copy()
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Nothing to release."""
+        """Stop the worker threads, if any."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
