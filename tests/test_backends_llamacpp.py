@@ -1,0 +1,99 @@
+"""SmolLM2-135M through llama.cpp, for real: every constrained reply is a valid action in range,
+free mode counts its failures without raising, and the KV cache is reused between decisions."""
+from __future__ import annotations
+
+import pytest
+
+import backends
+from benchmarks.backend_bench import messages
+from grammars import action_format
+
+pytestmark = pytest.mark.slow
+MODEL = "smollm2-135m"
+
+
+@pytest.fixture(scope="module")
+def model():
+    b = backends.load(MODEL, n_ctx=2048)
+    yield b
+    b.close()
+
+
+@pytest.fixture(scope="module")
+def prompts():
+    """Varied observation-like conversations (swap for real sim observations here)."""
+    return [messages(k) for k in range(50)]
+
+
+def test_fifty_constrained_decisions_are_all_valid_and_in_range(model, prompts):
+    fmt = action_format("apply_throttle")
+    decisions = [model.decide(p, fmt, max_tokens=48) for p in prompts]
+    bad = [(d.text, d.error) for d in decisions if d.action is None]
+    assert bad == []
+    for d in decisions:
+        assert all(-1.0 <= x <= 1.0 for x in d.action.throttle)
+        assert fmt.grammar.matches(d.text)
+        assert d.completion_tokens <= 48 and d.prompt_tokens > 250
+    assert sum(d.cached_tokens > 0 for d in decisions[1:]) == 49  # the system prompt is reused every time
+
+
+def test_discrete_and_reasoning_formats_are_valid(model, prompts):
+    for fmt in (action_format("perform_action"), action_format("perform_action", reasoning=True, reasoning_max_chars=60),
+                action_format("apply_throttle", reasoning=True, reasoning_max_chars=60)):
+        for p in prompts[:5]:
+            d = model.decide(p, fmt)
+            assert d.action is not None, (d.text, d.error)
+            assert fmt.grammar.matches(d.text)
+            if fmt.reasoning:
+                assert len(d.action.reasoning) <= 60
+
+
+def test_free_mode_counts_failures_and_never_raises(prompts):
+    b = backends.load(MODEL, mode="free", n_ctx=2048)
+    fmt = action_format("apply_throttle")
+    try:
+        decisions = [b.decide(messages(k, fmt.instructions), fmt, max_tokens=40) for k in range(50)]
+    finally:
+        b.close()
+    failures = [d for d in decisions if d.action is None]
+    assert all(d.error for d in failures)
+    assert all(d.action is None or all(-1 <= x <= 1 for x in d.action.throttle) for d in decisions)
+    print(f"\nfree mode, SmolLM2-135M: {len(failures)}/50 replies without a valid action")
+
+
+def test_prefix_cache_evaluates_only_new_tokens_and_is_deterministic(model):
+    fmt = action_format("apply_throttle")
+    first = model.decide(messages(3), fmt)
+    again = model.decide(messages(3), fmt)
+    assert again.text == first.text  # temperature 0: same reply
+    assert again.cached_tokens == again.prompt_tokens - 1  # only the last prompt token re-evaluated
+    assert again.latency_s < first.latency_s or first.cached_tokens > 0
+    model.reset_cache()
+    cold = model.decide(messages(3), fmt)
+    assert cold.cached_tokens == 0 and cold.text == first.text
+
+
+def test_baseline_path_gives_valid_actions_too(prompts):
+    b = backends.load(MODEL, impl="baseline", n_ctx=2048)
+    fmt = action_format("apply_throttle")
+    try:
+        for p in prompts[:3]:
+            d = b.decide(p, fmt, max_tokens=48)
+            assert d.action is not None, (d.text, d.error)
+    finally:
+        b.close()
+
+
+def test_sampling_with_a_seed_is_reproducible(model):
+    fmt = action_format("apply_throttle")
+    a = model.decide(messages(1), fmt, temperature=0.8, seed=7)
+    b = model.decide(messages(1), fmt, temperature=0.8, seed=7)
+    assert a.text == b.text and a.action is not None
+
+
+def test_describe_and_token_counting(model):
+    info = model.describe()
+    assert info["backend"] == "llamacpp" and info["model"] == MODEL and info["threads"] == 2
+    assert info["sha256"] == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
+    assert model.count_tokens("0.75") == 4  # SmolLM2 spells numbers digit by digit
+    assert model.context_length == 2048
