@@ -36,6 +36,7 @@ CONTROL_RANGE: float = 2_200.0  # E2/E3 only manoeuvre within this range of the 
 E3_THROTTLE: float = 1.0
 E4_THROTTLE: float = 0.2
 MAX_STEP_DURATION: float = 10.0  # longest burn a single action may hold [s]
+PHYSICS_TICK: float = 0.02  # KSP's physics step: E3 switches at most once per tick [s]
 
 # weighted_score = (0.1 d)^2 + (0.5 v)^1.5 + (0.1 f)^1.25 + (0.01 t)^1  (KSPDG's pe1_base).
 SCORE_DIST_SCALE, SCORE_DIST_WEIGHT = 0.1, 2.0

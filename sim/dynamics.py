@@ -21,7 +21,8 @@ time (position, velocity and acceleration at both ends; error ~1e-8 m over a 10 
 simulator finds, between step boundaries too, (a) local minima of the distance, refined with an
 exact re-evaluation, which feed the closest-approach metric, and (b) the instants the distance
 crosses the capture distance, E3's evade distance or E2's control range. At such a crossing the
-step is cut, the state re-evaluated exactly there, and the episode ends or the evader switches.
+step is cut, the state re-evaluated exactly there, and the episode ends or the evader switches
+(E3 then holds its new mode for one 0.02 s physics tick before it may switch back).
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ E2_COVER = 28  # seconds of bursts drawn but not started
 H_PREV = 29  # last step size proposed by the integrator [s]
 PROP0_P = 30  # propellant at reset [kg], for fuel usage
 PROP0_E = 31
-NSTATE = 32
+E3_HOLD = 32  # E3 may not switch again before this mission time (one KSP physics tick after a switch)
+NSTATE = 33
 
 # ---- parameter vector layout --------------------------------------------------------------------
 P_MU = 0
@@ -84,7 +86,8 @@ P_ATOL_R = 15
 P_ATOL_V = 16
 P_HMAX = 17
 P_KG_UNIT = 18
-NPARAM = 19
+P_DWELL = 19  # E3's shortest time between switches [s]
+NPARAM = 20
 
 # ---- command vector: burn_vec x, y, z, duration, ref_frame, vec_type -----------------------------
 NCMD = 6
@@ -152,6 +155,7 @@ def make_params(
     atol_pos: float = 1e-6,
     atol_vel: float = 1e-9,
     max_step: float = C.MAX_STEP_DURATION,
+    evader_dwell: float = C.PHYSICS_TICK,
 ) -> NDArray[np.float64]:
     """The parameter vector of an episode (vehicle, scenario options and integrator tolerances)."""
     p = np.zeros(NPARAM)
@@ -171,6 +175,7 @@ def make_params(
     p[P_ATOL_V] = atol_vel
     p[P_HMAX] = max_step
     p[P_KG_UNIT] = C.KG_PER_UNIT
+    p[P_DWELL] = evader_dwell
     return p
 
 
@@ -553,7 +558,7 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
     pol = int(P[P_POLICY])
     vex = P[P_VEX]
     guard = 0
-    while S[T] < t_end and S[DONE] == 0.0 and guard < 1_000_000:
+    while S[T] < t_end and S[DONE] == 0.0 and guard < 100_000:  # the guard is never reached
         guard += 1
         t0 = S[T]
         p_on = mdot_cmd > 0.0 and S[PROP_P] > 0.0
@@ -572,7 +577,8 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
         t_dry_e = t0 + S[PROP_E] / mdot_e if e_on else np.inf
         e2_run = pol == E2 and S[E2_ACTIVE] == 1.0
         t_burst = t0 + S[E2_REM] if e2_run else np.inf
-        t_stop = min(t_stop, t_dry_p, t_dry_e, t_burst)
+        e3_hold = pol == E3 and S[E3_HOLD] > t0
+        t_stop = min(t_stop, t_dry_p, t_dry_e, t_burst, S[E3_HOLD] if e3_hold else np.inf)
         x[X_FF], x[X_FR], x[X_FD] = fb[0], fb[1], fb[2]
         x[X_MP0] = P[P_DRY] + S[PROP_P]
         x[X_MDP] = mdot_cmd if p_on else 0.0
@@ -585,8 +591,8 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
         x[X_MDE] = mdot_e
         w_cap = P[P_CAPTURE] * P[P_CAPTURE] if P[P_CAPTURE] > 0.0 else -1.0
         w_e3 = -1.0
-        if pol == E3 and P[P_ETHR] > 0.0:
-            d3 = min(P[P_EVADE], P[P_RANGE])
+        d3 = min(P[P_EVADE], P[P_RANGE])
+        if pol == E3 and P[P_ETHR] > 0.0 and not e3_hold:
             w_e3 = d3 * d3
         w_e2 = -1.0
         if pol == E2 and S[E2_ACTIVE] == 0.0 and S[E2_PTR] < S[E2_N]:
@@ -611,6 +617,12 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
             S[DONE] = 1.0
         elif ev == EV_E3:
             S[E3_ON] = 1.0 - S[E3_ON]
+            S[E3_HOLD] = t1 + P[P_DWELL]
+        elif e3_hold and t1 >= S[E3_HOLD]:
+            # the hold is over: switch now if the distance went to the other side meanwhile
+            if (_dist(S) < d3) != (S[E3_ON] == 1.0):
+                S[E3_ON] = 1.0 - S[E3_ON]
+                S[E3_HOLD] = t1 + P[P_DWELL]
         elif ev == EV_E2:
             _e2_start(S, buf)
 
@@ -740,6 +752,7 @@ def reset_env(S: NDArray, P: NDArray, y: NDArray, prop_p: float, prop_e: float, 
         S[DONE] = 1.0
     if pol == E3 and d < min(P[P_EVADE], P[P_RANGE]):
         S[E3_ON] = 1.0
+        S[E3_HOLD] = P[P_DWELL]
     write_outputs(S, P, obs, info)
 
 

@@ -9,7 +9,10 @@
 * **E3** heuristic evasion: within ``control_range`` it points its nose along its orbit normal (SAS
   normal) and fires forward at ``evade_throttle`` (1.0) whenever the pursuer is closer than
   ``evade_dist`` (200 m); otherwise it coasts. Switching happens the instant the distance crosses
-  the threshold (the simulator locates the crossing on the continuous trajectory).
+  the threshold (the simulator locates the crossing on the continuous trajectory); after a switch
+  the evader holds for at least one KSP physics tick (0.02 s), as the game applies controls once
+  per tick. Without that, a pursuer sliding along the 200 m sphere (thrust pushes the evader out,
+  coasting lets the pursuer back in) would make the switching infinitely fast.
 * **E4** low-thrust orbit raise: from t = 0, nose prograde, constant forward throttle 0.2, whatever
   the pursuer does.
 

@@ -561,6 +561,7 @@ def test_gymnasium_registration(gid):
     assert o2[0] == 1.0
 
 
+@pytest.mark.filterwarnings("ignore:.*(Box|recommend).*:UserWarning")  # KSPDG's unbounded spaces, on purpose
 def test_gymnasium_env_checker_passes():
     from gymnasium.utils.env_checker import check_env
 
