@@ -180,113 +180,153 @@ def make_params(
 
 
 # ---------------------------------------------------------------------------------------------
+# Scratch workspace: one (14, 18) array per batch, so compiled calls pass few arrays (numba
+# reference-counts every array argument of a call; with many arrays that costs more than the maths)
+# ---------------------------------------------------------------------------------------------
+
+W_K = 0  # rows 0-6: Dormand-Prince stages
+W_YT = 7  # stage state
+W_Y0 = 8  # state at the start of the current step
+W_Y1 = 9  # state at its end
+W_YE = 10  # state at an interior minimum
+W_C = 11  # quintic coefficients of the relative position: c[k, j] at column 6 k + j
+W_R = 12  # relative p0, v0, a0, p1, v1, a1 at columns 0, 3, ..., 15
+W_X = 13  # arc context (X_* indices)
+W_ROWS = 14
+W_COLS = 18
+
+
+@njit
+def new_workspace() -> NDArray:
+    """Scratch space for :func:`step_rows` / :func:`step_env`."""
+    return np.zeros((W_ROWS, W_COLS))
+
+
+# ---------------------------------------------------------------------------------------------
 # Equations of motion and one Dormand-Prince step
 # ---------------------------------------------------------------------------------------------
 
 
-@njit
-def _rhs(tau: float, y: NDArray, out: NDArray, x: NDArray, P: NDArray) -> None:
-    """d/dt of [r_p, v_p, r_e, v_e] at arc-local time ``tau``: gravity plus RCS thrust / mass."""
+@njit(inline="always")
+def _rhs(tau: float, WS: NDArray, src: int, dst: int, P: NDArray) -> None:
+    """d/dt of [r_p, v_p, r_e, v_e] (row ``src``) into row ``dst`` at arc-local time ``tau``:
+    gravity plus RCS thrust / mass."""
     mu = P[P_MU]
-    rpx, rpy, rpz = y[0], y[1], y[2]
-    vpx, vpy, vpz = y[3], y[4], y[5]
-    rex, rey, rez = y[6], y[7], y[8]
-    vex, vey, vez = y[9], y[10], y[11]
+    rpx, rpy, rpz = WS[src, 0], WS[src, 1], WS[src, 2]
+    vpx, vpy, vpz = WS[src, 3], WS[src, 4], WS[src, 5]
+    rex, rey, rez = WS[src, 6], WS[src, 7], WS[src, 8]
+    vex, vey, vez = WS[src, 9], WS[src, 10], WS[src, 11]
     r2 = rpx * rpx + rpy * rpy + rpz * rpz
     k = -mu / (r2 * math.sqrt(r2))
     apx, apy, apz = k * rpx, k * rpy, k * rpz
     r2 = rex * rex + rey * rey + rez * rez
     k = -mu / (r2 * math.sqrt(r2))
     aex, aey, aez = k * rex, k * rey, k * rez
-    if x[X_PON] != 0.0:
-        a = axes_scalar(rpx, rpy, rpz, vpx, vpy, vpz, rex - rpx, rey - rpy, rez - rpz)
-        im = 1.0 / (x[X_MP0] - x[X_MDP] * tau)
-        ff, fr, fd = x[X_FF] * im, x[X_FR] * im, x[X_FD] * im
-        apx += ff * a[0] + fr * a[3] + fd * a[6]
-        apy += ff * a[1] + fr * a[4] + fd * a[7]
-        apz += ff * a[2] + fr * a[5] + fd * a[8]
-    if x[X_EON] != 0.0:
+    if WS[W_X, X_PON] != 0.0:
+        im = 1.0 / (WS[W_X, X_MP0] - WS[W_X, X_MDP] * tau)
+        ff, fr, fd = WS[W_X, X_FF] * im, WS[W_X, X_FR] * im, WS[W_X, X_FD] * im
+        dx, dy, dz = rex - rpx, rey - rpy, rez - rpz
+        d2 = dx * dx + dy * dy + dz * dz
+        if fr == 0.0 and fd == 0.0 and d2 > 1e-12:
+            # nose-only thrust (the common case): just the unit line of sight, no roll needed
+            k = ff / math.sqrt(d2)
+            apx += k * dx
+            apy += k * dy
+            apz += k * dz
+        else:
+            a = axes_scalar(rpx, rpy, rpz, vpx, vpy, vpz, dx, dy, dz)
+            apx += ff * a[0] + fr * a[3] + fd * a[6]
+            apy += ff * a[1] + fr * a[4] + fd * a[7]
+            apz += ff * a[2] + fr * a[5] + fd * a[8]
+    if WS[W_X, X_EON] != 0.0:
         f = evader_force(
-            int(x[X_POL]), rex, rey, rez, vex, vey, vez, x[X_ETF], x[X_ETR], x[X_ETU], x[X_ETHR],
+            int(WS[W_X, X_POL]), rex, rey, rez, vex, vey, vez,
+            WS[W_X, X_ETF], WS[W_X, X_ETR], WS[W_X, X_ETU], WS[W_X, X_ETHR],
             P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD],
         )
-        im = 1.0 / (x[X_ME0] - x[X_MDE] * tau)
+        im = 1.0 / (WS[W_X, X_ME0] - WS[W_X, X_MDE] * tau)
         aex += f[0] * im
         aey += f[1] * im
         aez += f[2] * im
-    out[0], out[1], out[2] = vpx, vpy, vpz
-    out[3], out[4], out[5] = apx, apy, apz
-    out[6], out[7], out[8] = vex, vey, vez
-    out[9], out[10], out[11] = aex, aey, aez
+    WS[dst, 0], WS[dst, 1], WS[dst, 2] = vpx, vpy, vpz
+    WS[dst, 3], WS[dst, 4], WS[dst, 5] = apx, apy, apz
+    WS[dst, 6], WS[dst, 7], WS[dst, 8] = vex, vey, vez
+    WS[dst, 9], WS[dst, 10], WS[dst, 11] = aex, aey, aez
 
 
 @njit
-def _dopri(y0: NDArray, tau: float, h: float, K: NDArray, yt: NDArray, y1: NDArray, x: NDArray, P: NDArray) -> float:
-    """One Dormand-Prince 5(4) step of size h from y0 into y1; returns the scaled error (<= 1 ok).
-
-    K[0] holds f(y0) and K[6] f(y1) afterwards (the end accelerations for the interpolant).
-    """
-    _rhs(tau, y0, K[0], x, P)
+def _dopri(WS: NDArray, P: NDArray, tau: float, h: float, dst: int) -> float:
+    """One Dormand-Prince 5(4) step of size h from row Y0 into row ``dst``; returns the scaled
+    error (<= 1 accepted). Afterwards K0 holds f(y0) and K6 f(y1) (end accelerations)."""
+    y0, yt = W_Y0, W_YT
+    _rhs(tau, WS, y0, 0, P)
     for i in range(12):
-        yt[i] = y0[i] + h * A21 * K[0, i]
-    _rhs(tau + C2 * h, yt, K[1], x, P)
+        WS[yt, i] = WS[y0, i] + h * A21 * WS[0, i]
+    _rhs(tau + C2 * h, WS, yt, 1, P)
     for i in range(12):
-        yt[i] = y0[i] + h * (A31 * K[0, i] + A32 * K[1, i])
-    _rhs(tau + C3 * h, yt, K[2], x, P)
+        WS[yt, i] = WS[y0, i] + h * (A31 * WS[0, i] + A32 * WS[1, i])
+    _rhs(tau + C3 * h, WS, yt, 2, P)
     for i in range(12):
-        yt[i] = y0[i] + h * (A41 * K[0, i] + A42 * K[1, i] + A43 * K[2, i])
-    _rhs(tau + C4 * h, yt, K[3], x, P)
+        WS[yt, i] = WS[y0, i] + h * (A41 * WS[0, i] + A42 * WS[1, i] + A43 * WS[2, i])
+    _rhs(tau + C4 * h, WS, yt, 3, P)
     for i in range(12):
-        yt[i] = y0[i] + h * (A51 * K[0, i] + A52 * K[1, i] + A53 * K[2, i] + A54 * K[3, i])
-    _rhs(tau + C5 * h, yt, K[4], x, P)
+        WS[yt, i] = WS[y0, i] + h * (A51 * WS[0, i] + A52 * WS[1, i] + A53 * WS[2, i] + A54 * WS[3, i])
+    _rhs(tau + C5 * h, WS, yt, 4, P)
     for i in range(12):
-        yt[i] = y0[i] + h * (A61 * K[0, i] + A62 * K[1, i] + A63 * K[2, i] + A64 * K[3, i] + A65 * K[4, i])
-    _rhs(tau + h, yt, K[5], x, P)
+        WS[yt, i] = WS[y0, i] + h * (
+            A61 * WS[0, i] + A62 * WS[1, i] + A63 * WS[2, i] + A64 * WS[3, i] + A65 * WS[4, i]
+        )
+    _rhs(tau + h, WS, yt, 5, P)
     for i in range(12):
-        y1[i] = y0[i] + h * (B1 * K[0, i] + B3 * K[2, i] + B4 * K[3, i] + B5 * K[4, i] + B6 * K[5, i])
-    _rhs(tau + h, y1, K[6], x, P)
+        WS[dst, i] = WS[y0, i] + h * (B1 * WS[0, i] + B3 * WS[2, i] + B4 * WS[3, i] + B5 * WS[4, i] + B6 * WS[5, i])
+    _rhs(tau + h, WS, dst, 6, P)
     err = 0.0
+    ar, av = P[P_ATOL_R], P[P_ATOL_V]
     for i in range(12):
-        e = h * (E1_ * K[0, i] + E3_ * K[2, i] + E4_ * K[3, i] + E5_ * K[4, i] + E6_ * K[5, i] + E7_ * K[6, i])
+        e = h * (
+            E1_ * WS[0, i] + E3_ * WS[2, i] + E4_ * WS[3, i] + E5_ * WS[4, i] + E6_ * WS[5, i] + E7_ * WS[6, i]
+        )
         # positions are components 0-2 and 6-8, velocities 3-5 and 9-11
-        sc = P[P_ATOL_R] if (i % 6) < 3 else P[P_ATOL_V]
-        e = abs(e) / sc
+        e = abs(e) / (ar if (i % 6) < 3 else av)
         if e > err:
             err = e
     return err
 
 
-@njit
-def _kepler_into(y0: NDArray, h: float, y1: NDArray, off: int, mu: float) -> None:
-    s = kepler_scalar(y0[off], y0[off + 1], y0[off + 2], y0[off + 3], y0[off + 4], y0[off + 5], h, mu)
+@njit(inline="always")
+def _kepler_row(WS: NDArray, src: int, dst: int, off: int, h: float, mu: float) -> None:
+    s = kepler_scalar(WS[src, off], WS[src, off + 1], WS[src, off + 2], WS[src, off + 3], WS[src, off + 4],
+                      WS[src, off + 5], h, mu)
     for i in range(6):
-        y1[off + i] = s[i]
+        WS[dst, off + i] = s[i]
 
 
-@njit
-def _gravity(y: NDArray, off: int, mu: float) -> tuple[float, float, float]:
-    x, yy, z = y[off], y[off + 1], y[off + 2]
-    r2 = x * x + yy * yy + z * z
+@njit(inline="always")
+def _gravity(WS: NDArray, row: int, off: int, mu: float) -> tuple[float, float, float]:
+    x, y, z = WS[row, off], WS[row, off + 1], WS[row, off + 2]
+    r2 = x * x + y * y + z * z
     k = -mu / (r2 * math.sqrt(r2))
-    return k * x, k * yy, k * z
+    return k * x, k * y, k * z
 
 
 @njit
-def _exact(y0: NDArray, tau: float, h: float, coast: bool, x: NDArray, P: NDArray, K: NDArray, yt: NDArray, out: NDArray) -> None:
-    """State ``h`` after y0 (a cut inside the current step): Kepler when coasting, else one DP step."""
+def _exact(WS: NDArray, P: NDArray, tau: float, h: float, coast: bool, dst: int) -> None:
+    """State ``h`` after row Y0 into row ``dst`` (a cut inside the current step): Kepler when
+    coasting, else one Dormand-Prince step (with the coasting vessel on its exact Kepler arc)."""
     if h <= 0.0:
         for i in range(12):
-            out[i] = y0[i]
+            WS[dst, i] = WS[W_Y0, i]
         return
+    mu = P[P_MU]
     if coast:
-        _kepler_into(y0, h, out, 0, P[P_MU])
-        _kepler_into(y0, h, out, 6, P[P_MU])
+        _kepler_row(WS, W_Y0, dst, 0, h, mu)
+        _kepler_row(WS, W_Y0, dst, 6, h, mu)
         return
-    _dopri(y0, tau, h, K, yt, out, x, P)
-    if x[X_PON] == 0.0:
-        _kepler_into(y0, h, out, 0, P[P_MU])
-    if x[X_EON] == 0.0:
-        _kepler_into(y0, h, out, 6, P[P_MU])
+    _dopri(WS, P, tau, h, dst)
+    if WS[W_X, X_PON] == 0.0:
+        _kepler_row(WS, W_Y0, dst, 0, h, mu)
+    if WS[W_X, X_EON] == 0.0:
+        _kepler_row(WS, W_Y0, dst, 6, h, mu)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -294,54 +334,64 @@ def _exact(y0: NDArray, tau: float, h: float, coast: bool, x: NDArray, P: NDArra
 # ---------------------------------------------------------------------------------------------
 
 
-@njit
-def _hermite(p0: NDArray, v0: NDArray, a0: NDArray, p1: NDArray, v1: NDArray, a1: NDArray, h: float, c: NDArray) -> None:
-    """Monomial coefficients c[k, 0..5] of the quintic matching p, v, a at tau = 0 and tau = h."""
+@njit(inline="always")
+def _hermite(WS: NDArray, h: float) -> None:
+    """Coefficients (row C) of the quintic matching relative p, v, a (row R) at tau = 0 and h."""
+    h2 = h * h
+    h3 = h2 * h
     for k in range(3):
-        dp = p1[k] - p0[k] - v0[k] * h - 0.5 * a0[k] * h * h
-        dv = (v1[k] - v0[k] - a0[k] * h) * h
-        da = (a1[k] - a0[k]) * h * h
-        c[k, 0] = p0[k]
-        c[k, 1] = v0[k]
-        c[k, 2] = 0.5 * a0[k]
-        c[k, 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / (h * h * h)
-        c[k, 4] = (-15.0 * dp + 7.0 * dv - da) / (h * h * h * h)
-        c[k, 5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (h * h * h * h * h)
+        p0, v0, a0 = WS[W_R, k], WS[W_R, 3 + k], WS[W_R, 6 + k]
+        p1, v1, a1 = WS[W_R, 9 + k], WS[W_R, 12 + k], WS[W_R, 15 + k]
+        dp = p1 - p0 - v0 * h - 0.5 * a0 * h2
+        dv = (v1 - v0 - a0 * h) * h
+        da = (a1 - a0) * h2
+        b = 6 * k
+        WS[W_C, b] = p0
+        WS[W_C, b + 1] = v0
+        WS[W_C, b + 2] = 0.5 * a0
+        WS[W_C, b + 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / h3
+        WS[W_C, b + 4] = (-15.0 * dp + 7.0 * dv - da) / (h3 * h)
+        WS[W_C, b + 5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (h3 * h2)
 
 
-@njit
-def _dist2(c: NDArray, t: float) -> float:
+@njit(inline="always")
+def _dist2(WS: NDArray, t: float) -> float:
     s = 0.0
     for k in range(3):
-        p = ((((c[k, 5] * t + c[k, 4]) * t + c[k, 3]) * t + c[k, 2]) * t + c[k, 1]) * t + c[k, 0]
+        b = 6 * k
+        p = ((((WS[W_C, b + 5] * t + WS[W_C, b + 4]) * t + WS[W_C, b + 3]) * t + WS[W_C, b + 2]) * t
+             + WS[W_C, b + 1]) * t + WS[W_C, b]
         s += p * p
     return s
 
 
-@njit
-def _radial(c: NDArray, t: float) -> float:
+@njit(inline="always")
+def _radial(WS: NDArray, t: float) -> float:
     """p . p' (half the derivative of the squared distance)."""
     s = 0.0
     for k in range(3):
-        p = ((((c[k, 5] * t + c[k, 4]) * t + c[k, 3]) * t + c[k, 2]) * t + c[k, 1]) * t + c[k, 0]
-        dp = (((5.0 * c[k, 5] * t + 4.0 * c[k, 4]) * t + 3.0 * c[k, 3]) * t + 2.0 * c[k, 2]) * t + c[k, 1]
+        b = 6 * k
+        p = ((((WS[W_C, b + 5] * t + WS[W_C, b + 4]) * t + WS[W_C, b + 3]) * t + WS[W_C, b + 2]) * t
+             + WS[W_C, b + 1]) * t + WS[W_C, b]
+        dp = (((5.0 * WS[W_C, b + 5] * t + 4.0 * WS[W_C, b + 4]) * t + 3.0 * WS[W_C, b + 3]) * t
+              + 2.0 * WS[W_C, b + 2]) * t + WS[W_C, b + 1]
         s += p * dp
     return s
 
 
 @njit
-def _root(c: NDArray, a: float, b: float, fa: float, fb: float, mode: int, level: float) -> float:
+def _root(WS: NDArray, a: float, b: float, fa: float, fb: float, mode: int, level: float) -> float:
     """Illinois (modified regula falsi) root in [a, b] of p.p' (mode 0) or |p|^2 - level (mode 1)."""
     if fa == 0.0:
         return a
     if fb == 0.0:
         return b
-    tol = 1e-12 * (b - a) + 1e-13
+    tol = 1e-12 * abs(b - a) + 1e-13
     for _ in range(80):
         m = b - fb * (b - a) / (fb - fa)
         if not (m > min(a, b) and m < max(a, b)):
             m = 0.5 * (a + b)
-        fm = _radial(c, m) if mode == 0 else _dist2(c, m) - level
+        fm = _radial(WS, m) if mode == 0 else _dist2(WS, m) - level
         if fm == 0.0:
             return m
         if (fm > 0.0) == (fb > 0.0):
@@ -354,8 +404,8 @@ def _root(c: NDArray, a: float, b: float, fa: float, fb: float, mode: int, level
     return b
 
 
-@njit
-def _minimum(c: NDArray, h: float, d0sq: float, d1sq: float, s0: float, s1: float) -> tuple[float, float]:
+@njit(inline="always")
+def _minimum(WS: NDArray, h: float, d0sq: float, d1sq: float, s0: float, s1: float) -> tuple[float, float]:
     """(tau, distance^2) of the smallest distance over [0, h], endpoints included.
 
     Local minima are where p.p' changes sign from - to +; p.p' is sampled at quarter steps so a
@@ -368,18 +418,19 @@ def _minimum(c: NDArray, h: float, d0sq: float, d1sq: float, s0: float, s1: floa
     ta, sa = 0.0, s0
     for j in range(1, 5):
         tb = h * j / 4.0
-        sb = s1 if j == 4 else _radial(c, tb)
+        sb = s1 if j == 4 else _radial(WS, tb)
         if sa < 0.0 and sb >= 0.0:
-            tm = _root(c, ta, tb, sa, sb, 0, 0.0)
-            dm = _dist2(c, tm)
+            tm = _root(WS, ta, tb, sa, sb, 0, 0.0)
+            dm = _dist2(WS, tm)
             if dm < best:
                 best_t, best = tm, dm
         ta, sa = tb, sb
     return best_t, best
 
 
-@njit
-def _crossing(c: NDArray, h: float, d0sq: float, d1sq: float, tmin: float, dminsq: float, level: float, inward: bool) -> float:
+@njit(inline="always")
+def _crossing(WS: NDArray, h: float, d0sq: float, d1sq: float, tmin: float, dminsq: float, level: float,
+              inward: bool) -> float:
     """First tau in [0, h] where the distance crosses sqrt(level) inward (or outward); -1 if none.
 
     A state already on the far side at tau = 0 counts as crossing at 0, which makes the switching
@@ -389,12 +440,12 @@ def _crossing(c: NDArray, h: float, d0sq: float, d1sq: float, tmin: float, dmins
         if d0sq < level:
             return 0.0
         if dminsq < level:
-            return _root(c, 0.0, tmin, d0sq - level, dminsq - level, 1, level)
+            return _root(WS, 0.0, tmin, d0sq - level, dminsq - level, 1, level)
         return -1.0
     if d0sq > level:
         return 0.0
     if d1sq > level:
-        return _root(c, tmin, h, dminsq - level, d1sq - level, 1, level)
+        return _root(WS, tmin, h, dminsq - level, d1sq - level, 1, level)
     return -1.0
 
 
@@ -403,13 +454,13 @@ def _crossing(c: NDArray, h: float, d0sq: float, d1sq: float, tmin: float, dmins
 # ---------------------------------------------------------------------------------------------
 
 
-@njit
-def _record(S: NDArray, y: NDArray, t: float, fuel: float) -> None:
-    """Update the closest approach with the state y at time t if it is closer."""
-    dx, dy, dz = y[6] - y[0], y[7] - y[1], y[8] - y[2]
+@njit(inline="always")
+def _record(S: NDArray, WS: NDArray, row: int, t: float, fuel: float) -> None:
+    """Update the closest approach with the state in ``row`` at time t if it is closer."""
+    dx, dy, dz = WS[row, 6] - WS[row, 0], WS[row, 7] - WS[row, 1], WS[row, 8] - WS[row, 2]
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
     if d < S[CA_D]:
-        ux, uy, uz = y[9] - y[3], y[10] - y[4], y[11] - y[5]
+        ux, uy, uz = WS[row, 9] - WS[row, 3], WS[row, 10] - WS[row, 4], WS[row, 11] - WS[row, 5]
         S[CA_D] = d
         S[CA_T] = t
         S[CA_V] = math.sqrt(ux * ux + uy * uy + uz * uz)
@@ -417,43 +468,37 @@ def _record(S: NDArray, y: NDArray, t: float, fuel: float) -> None:
 
 
 @njit
-def _arc(S: NDArray, P: NDArray, x: NDArray, t_stop: float, w_cap: float, w_e3: float, e3_in: bool, w_e2: float,
-         K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray) -> int:
-    """Advance S to ``t_stop`` with fixed forces, stopping early at the first distance event.
-
-    ``w_*`` are the watched squared distances (negative: not watched). Returns the event code.
-    """
+def _arc(S: NDArray, P: NDArray, WS: NDArray, t_stop: float, w_cap: float, w_e3: float, e3_in: bool,
+         w_e2: float) -> int:
+    """Advance S to ``t_stop`` with the forces in the context row fixed, stopping early at the
+    first distance event. ``w_*`` are the watched squared distances (negative: not watched).
+    Returns the event code."""
     mu = P[P_MU]
-    coast = x[X_PON] == 0.0 and x[X_EON] == 0.0
+    coast = WS[W_X, X_PON] == 0.0 and WS[W_X, X_EON] == 0.0
+    y0, y1 = W_Y0, W_Y1
     for i in range(12):
-        y0[i] = S[1 + i]
+        WS[y0, i] = S[1 + i]
     tau = 0.0
     t = S[T]
     prop0 = S[PROP_P]
-    mdot = x[X_MDP]
-    p0 = W[0]
-    v0 = W[1]
-    a0 = W[2]
-    p1 = W[3]
-    v1 = W[4]
-    a1 = W[5]
+    mdot = WS[W_X, X_MDP]
+    hmax = P[P_HMAX]
     while True:
         rem = t_stop - t
         if rem <= 0.0:
             return EV_NONE
-        hmax = P[P_HMAX]
         if coast:
             h = rem
-            _kepler_into(y0, h, y1, 0, mu)
-            _kepler_into(y0, h, y1, 6, mu)
-            g = _gravity(y0, 0, mu)
-            ge = _gravity(y0, 6, mu)
+            _kepler_row(WS, y0, y1, 0, h, mu)
+            _kepler_row(WS, y0, y1, 6, h, mu)
+            g = _gravity(WS, y0, 0, mu)
+            ge = _gravity(WS, y0, 6, mu)
             for k in range(3):
-                a0[k] = ge[k] - g[k]
-            g = _gravity(y1, 0, mu)
-            ge = _gravity(y1, 6, mu)
+                WS[W_R, 6 + k] = ge[k] - g[k]
+            g = _gravity(WS, y1, 0, mu)
+            ge = _gravity(WS, y1, 6, mu)
             for k in range(3):
-                a1[k] = ge[k] - g[k]
+                WS[W_R, 15 + k] = ge[k] - g[k]
         else:
             h_old = S[H_PREV]
             h = min(h_old, rem)
@@ -462,7 +507,7 @@ def _arc(S: NDArray, P: NDArray, x: NDArray, t_stop: float, w_cap: float, w_e3: 
                 h = rem
                 clipped = True
             while True:
-                err = _dopri(y0, tau, h, K, yt, y1, x, P)
+                err = _dopri(WS, P, tau, h, y1)
                 if err <= 1.0 or h < 1e-7:
                     break
                 h *= max(0.2, 0.9 * err ** -0.2)
@@ -472,66 +517,68 @@ def _arc(S: NDArray, P: NDArray, x: NDArray, t_stop: float, w_cap: float, w_e3: 
             if clipped and prop >= h:
                 prop = max(prop, h_old)
             S[H_PREV] = min(prop, hmax)
-            if x[X_PON] == 0.0:
-                _kepler_into(y0, h, y1, 0, mu)
-            if x[X_EON] == 0.0:
-                _kepler_into(y0, h, y1, 6, mu)
+            if WS[W_X, X_PON] == 0.0:
+                _kepler_row(WS, y0, y1, 0, h, mu)
+            if WS[W_X, X_EON] == 0.0:
+                _kepler_row(WS, y0, y1, 6, h, mu)
             for k in range(3):
-                a0[k] = K[0, 9 + k] - K[0, 3 + k]
-                a1[k] = K[6, 9 + k] - K[6, 3 + k]
+                WS[W_R, 6 + k] = WS[0, 9 + k] - WS[0, 3 + k]
+                WS[W_R, 15 + k] = WS[6, 9 + k] - WS[6, 3 + k]
+        d0sq = d1sq = s0 = s1 = 0.0
         for k in range(3):
-            p0[k] = y0[6 + k] - y0[k]
-            v0[k] = y0[9 + k] - y0[3 + k]
-            p1[k] = y1[6 + k] - y1[k]
-            v1[k] = y1[9 + k] - y1[3 + k]
-        _hermite(p0, v0, a0, p1, v1, a1, h, c)
-        d0sq = p0[0] * p0[0] + p0[1] * p0[1] + p0[2] * p0[2]
-        d1sq = p1[0] * p1[0] + p1[1] * p1[1] + p1[2] * p1[2]
-        s0 = p0[0] * v0[0] + p0[1] * v0[1] + p0[2] * v0[2]
-        s1 = p1[0] * v1[0] + p1[1] * v1[1] + p1[2] * v1[2]
-        tmin, dminsq = _minimum(c, h, d0sq, d1sq, s0, s1)
+            p0 = WS[y0, 6 + k] - WS[y0, k]
+            v0 = WS[y0, 9 + k] - WS[y0, 3 + k]
+            p1 = WS[y1, 6 + k] - WS[y1, k]
+            v1 = WS[y1, 9 + k] - WS[y1, 3 + k]
+            WS[W_R, k], WS[W_R, 3 + k], WS[W_R, 9 + k], WS[W_R, 12 + k] = p0, v0, p1, v1
+            d0sq += p0 * p0
+            d1sq += p1 * p1
+            s0 += p0 * v0
+            s1 += p1 * v1
+        _hermite(WS, h)
+        tmin, dminsq = _minimum(WS, h, d0sq, d1sq, s0, s1)
         # earliest watched crossing
         ev = EV_NONE
         tev = h + 1.0
         if w_cap > 0.0:
-            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_cap, True)
+            tc = _crossing(WS, h, d0sq, d1sq, tmin, dminsq, w_cap, True)
             if tc >= 0.0 and tc < tev:
                 ev, tev = EV_CAPTURE, tc
         if w_e3 > 0.0:
-            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_e3, not e3_in)
+            tc = _crossing(WS, h, d0sq, d1sq, tmin, dminsq, w_e3, not e3_in)
             if tc >= 0.0 and tc < tev:
                 ev, tev = EV_E3, tc
         if w_e2 > 0.0:
-            tc = _crossing(c, h, d0sq, d1sq, tmin, dminsq, w_e2, True)
+            tc = _crossing(WS, h, d0sq, d1sq, tmin, dminsq, w_e2, True)
             if tc >= 0.0 and tc < tev:
                 ev, tev = EV_E2, tc
         tcut = tev if ev != EV_NONE else h
         # an interior minimum before the cut that beats the record: re-evaluate it exactly
         if tmin > 0.0 and tmin < tcut and dminsq < S[CA_D] * S[CA_D]:
-            _exact(y0, tau, tmin, coast, x, P, K, yt, ye)
-            _record(S, ye, t + tmin, S[PROP0_P] - (prop0 - mdot * (tau + tmin)))
+            _exact(WS, P, tau, tmin, coast, W_YE)
+            _record(S, WS, W_YE, t + tmin, S[PROP0_P] - (prop0 - mdot * (tau + tmin)))
         if ev != EV_NONE:
-            _exact(y0, tau, tev, coast, x, P, K, yt, y1)
+            _exact(WS, P, tau, tev, coast, y1)
             t = t + tev
         else:
             t = t_stop if h == rem else t + h
         tau += tcut
         for i in range(12):
-            S[1 + i] = y1[i]
-            y0[i] = y1[i]
+            S[1 + i] = WS[y1, i]
+            WS[y0, i] = WS[y1, i]
         S[T] = t
-        _record(S, y1, t, S[PROP0_P] - (prop0 - mdot * tau))
+        _record(S, WS, y1, t, S[PROP0_P] - (prop0 - mdot * tau))
         if ev != EV_NONE:
             return ev
 
 
-@njit
+@njit(inline="always")
 def _dist(S: NDArray) -> float:
     dx, dy, dz = S[RE] - S[RP], S[RE + 1] - S[RP + 1], S[RE + 2] - S[RP + 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@njit
+@njit(inline="always")
 def _e2_start(S: NDArray, buf: NDArray) -> None:
     """Start the next E2 burst from the buffer (the Python side keeps the buffer topped up)."""
     k = int(S[E2_PTR])
@@ -548,15 +595,14 @@ def _e2_start(S: NDArray, buf: NDArray) -> None:
 
 
 @njit
-def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, buf: NDArray,
-             K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray, x: NDArray) -> None:
-    """Run the world from S[T] to t_end holding the pursuer's body-frame forces ``fb``.
-
-    K..x are scratch arrays (see :func:`_scratch`), allocated once per batch rather than per row.
-    """
-    x[:] = 0.0
+def _advance(S: NDArray, P: NDArray, WS: NDArray, ff: float, fr: float, fd: float, mdot_cmd: float,
+             t_end: float, buf: NDArray) -> None:
+    """Run the world from S[T] to t_end holding the pursuer's body-frame forces (ff, fr, fd)."""
     pol = int(P[P_POLICY])
     vex = P[P_VEX]
+    x = W_X
+    for i in range(W_COLS):
+        WS[x, i] = 0.0
     guard = 0
     while S[T] < t_end and S[DONE] == 0.0 and guard < 100_000:  # the guard is never reached
         guard += 1
@@ -572,23 +618,22 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
             elif (pol == E3 and S[E3_ON] == 1.0) or pol == E4:
                 mdot_e = evader_flow(pol, 0.0, 0.0, 0.0, P[P_ETHR], P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD], vex)
             e_on = mdot_e > 0.0
-        t_stop = t_end
         t_dry_p = t0 + S[PROP_P] / mdot_cmd if p_on else np.inf
         t_dry_e = t0 + S[PROP_E] / mdot_e if e_on else np.inf
         e2_run = pol == E2 and S[E2_ACTIVE] == 1.0
         t_burst = t0 + S[E2_REM] if e2_run else np.inf
         e3_hold = pol == E3 and S[E3_HOLD] > t0
-        t_stop = min(t_stop, t_dry_p, t_dry_e, t_burst, S[E3_HOLD] if e3_hold else np.inf)
-        x[X_FF], x[X_FR], x[X_FD] = fb[0], fb[1], fb[2]
-        x[X_MP0] = P[P_DRY] + S[PROP_P]
-        x[X_MDP] = mdot_cmd if p_on else 0.0
-        x[X_PON] = 1.0 if p_on else 0.0
-        x[X_EON] = 1.0 if e_on else 0.0
-        x[X_POL] = pol
-        x[X_ETF], x[X_ETR], x[X_ETU] = etf, etr, etu
-        x[X_ETHR] = P[P_ETHR]
-        x[X_ME0] = P[P_DRY] + S[PROP_E]
-        x[X_MDE] = mdot_e
+        t_stop = min(t_end, t_dry_p, t_dry_e, t_burst, S[E3_HOLD] if e3_hold else np.inf)
+        WS[x, X_FF], WS[x, X_FR], WS[x, X_FD] = ff, fr, fd
+        WS[x, X_MP0] = P[P_DRY] + S[PROP_P]
+        WS[x, X_MDP] = mdot_cmd if p_on else 0.0
+        WS[x, X_PON] = 1.0 if p_on else 0.0
+        WS[x, X_EON] = 1.0 if e_on else 0.0
+        WS[x, X_POL] = pol
+        WS[x, X_ETF], WS[x, X_ETR], WS[x, X_ETU] = etf, etr, etu
+        WS[x, X_ETHR] = P[P_ETHR]
+        WS[x, X_ME0] = P[P_DRY] + S[PROP_E]
+        WS[x, X_MDE] = mdot_e
         w_cap = P[P_CAPTURE] * P[P_CAPTURE] if P[P_CAPTURE] > 0.0 else -1.0
         w_e3 = -1.0
         d3 = min(P[P_EVADE], P[P_RANGE])
@@ -597,7 +642,7 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
         w_e2 = -1.0
         if pol == E2 and S[E2_ACTIVE] == 0.0 and S[E2_PTR] < S[E2_N]:
             w_e2 = P[P_RANGE] * P[P_RANGE]
-        ev = _arc(S, P, x, t_stop, w_cap, w_e3, S[E3_ON] == 1.0, w_e2, K, y0, y1, yt, ye, c, W)
+        ev = _arc(S, P, WS, t_stop, w_cap, w_e3, S[E3_ON] == 1.0, w_e2)
         t1 = S[T]
         el = t1 - t0
         if p_on:
@@ -627,12 +672,12 @@ def _advance(S: NDArray, P: NDArray, fb: tuple, mdot_cmd: float, t_end: float, b
             _e2_start(S, buf)
 
 
-@njit
+@njit(inline="always")
 def _axis_throttle_force(t: float, f_pos: float, f_neg: float) -> float:
     return t * (f_pos if t >= 0.0 else f_neg)
 
 
-@njit
+@njit(inline="always")
 def write_outputs(S: NDArray, P: NDArray, obs: NDArray, info: NDArray) -> None:
     """Fill the 15-float observation and the 7 info metrics (INFO_KEYS order) from a state row."""
     obs[0] = S[T]
@@ -653,7 +698,7 @@ def write_outputs(S: NDArray, P: NDArray, obs: NDArray, info: NDArray) -> None:
     info[6] = d * d + v * math.sqrt(v) + f * math.sqrt(math.sqrt(f)) + 0.01 * S[CA_T]
 
 
-@njit
+@njit(inline="always")
 def body_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float, float]:
     """The action's vector as pursuer body-frame throttle (converted at the step start, clipped)."""
     x, y, z = cmd[0], cmd[1], cmd[2]
@@ -682,25 +727,8 @@ def body_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float, f
     return min(1.0, max(-1.0, x)), min(1.0, max(-1.0, y)), min(1.0, max(-1.0, z))
 
 
-@njit
-def _scratch() -> tuple:
-    ws = np.empty(84 + 48 + 18 + 18 + NCTX)  # one allocation for all scratch arrays
-    return (
-        ws[0:84].reshape((7, 12)), ws[84:96], ws[96:108], ws[108:120], ws[120:132],
-        ws[132:150].reshape((3, 6)), ws[150:168].reshape((6, 3)), ws[168 : 168 + NCTX],
-    )
-
-
-@njit
-def step_env(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray) -> None:
-    """Apply one (already validated) command to the state row S in place, then write obs and info."""
-    K, y0, y1, yt, ye, c, W, x = _scratch()
-    _step(S, P, cmd, buf, obs, info, K, y0, y1, yt, ye, c, W, x)
-
-
-@njit
-def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray,
-          K: NDArray, y0: NDArray, y1: NDArray, yt: NDArray, ye: NDArray, c: NDArray, W: NDArray, x: NDArray) -> None:
+@njit(inline="always")
+def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray, WS: NDArray) -> None:
     if S[DONE] == 0.0 and cmd[3] > 0.0:
         tf, tr, td = body_throttle(S, P, cmd)
         ff = _axis_throttle_force(tf, P[P_FF], P[P_FB])
@@ -711,7 +739,7 @@ def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info
         t_end = S[T] + cmd[3]
         if t_end >= timeout - 1e-9:
             t_end = timeout
-        _advance(S, P, (ff, fr, fd), mdot, t_end, buf, K, y0, y1, yt, ye, c, W, x)
+        _advance(S, P, WS, ff, fr, fd, mdot, t_end, buf)
         if S[DONE] == 0.0 and S[T] >= timeout - 1e-9:
             S[DONE] = 2.0
     write_outputs(S, P, obs, info)
@@ -719,17 +747,27 @@ def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info
 
 @njit
 def step_rows(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, live: NDArray, obs: NDArray, info: NDArray) -> None:
-    """step_env on every row i with live[i] (the others only report their outputs).
+    """Apply the (validated) command cmd[i] to every state row S[i] with live[i], in place, and
+    write every row's observation and info (INFO_KEYS order).
 
-    Compiled without the GIL, so the batched env runs slices of rows on several Python threads.
-    (numba's own ``parallel=True`` was tried: on a loaded 2-core machine its OpenMP barrier made a
-    step ten times slower than one thread; plain threads wait passively and degrade gracefully.)"""
-    K, y0, y1, yt, ye, c, W, x = _scratch()
+    The single env calls it with one row, the batched env with slices of rows on a few Python
+    threads (compiled without the GIL). numba's own ``parallel=True`` was tried: on a loaded
+    2-core machine its OpenMP barrier made a step ten times slower than one thread did.
+    """
+    WS = new_workspace()
     for i in range(S.shape[0]):
         if live[i]:
-            _step(S[i], P, cmd[i], buf[i], obs[i], info[i], K, y0, y1, yt, ye, c, W, x)
+            _step(S[i], P, cmd[i], buf[i], obs[i], info[i], WS)
         else:
             write_outputs(S[i], P, obs[i], info[i])
+
+
+def step_env(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info: NDArray) -> None:
+    """One row's step (views of 1-row batches, so the single env runs the batched kernel)."""
+    step_rows(S[None], P, cmd[None], buf[None], _LIVE1, obs[None], info[None])
+
+
+_LIVE1 = np.ones(1, dtype=np.bool_)
 
 
 @njit
@@ -745,7 +783,10 @@ def reset_env(S: NDArray, P: NDArray, y: NDArray, prop_p: float, prop_e: float, 
     S[PROP0_E] = prop_e
     S[H_PREV] = P[P_HMAX]
     S[CA_D] = np.inf
-    _record(S, y, 0.0, 0.0)
+    S[CA_D] = _dist(S)
+    S[CA_T] = 0.0
+    S[CA_V] = math.sqrt((S[VE] - S[VP]) ** 2 + (S[VE + 1] - S[VP + 1]) ** 2 + (S[VE + 2] - S[VP + 2]) ** 2)
+    S[CA_F] = 0.0
     d = _dist(S)
     pol = int(P[P_POLICY])
     if P[P_CAPTURE] > 0.0 and d < P[P_CAPTURE]:

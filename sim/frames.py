@@ -42,37 +42,31 @@ def axes_scalar(
 
     Returns forward, right, down as 9 floats. Shared by the pursuer (nose at the evader) and the
     evader policies (nose prograde or orbit-normal), so every vessel uses the same roll convention.
+    (Written with few divisions and roots: it runs at every integrator stage.)
     """
-    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if fn < _COINCIDENT:
+    f2 = fx * fx + fy * fy + fz * fz
+    if f2 < _COINCIDENT * _COINCIDENT:
         fx, fy, fz = vx, vy, vz
-        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if fn == 0.0:
-            fx, fy, fz, fn = 1.0, 0.0, 0.0, 1.0
-    fx /= fn
-    fy /= fn
-    fz /= fn
-    # roll reference: minus the orbit normal
+        f2 = fx * fx + fy * fy + fz * fz
+        if f2 == 0.0:
+            fx, fy, fz, f2 = 1.0, 0.0, 0.0, 1.0
+    k = 1.0 / math.sqrt(f2)
+    fx *= k
+    fy *= k
+    fz *= k
+    # roll reference: minus the orbit normal h = r x v, made perpendicular to forward
     hx = ry * vz - rz * vy
     hy = rz * vx - rx * vz
     hz = rx * vy - ry * vx
-    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
-    dx = dy = dz = 0.0
-    dn = 0.0
-    if hn > 0.0:
-        ux, uy, uz = -hx / hn, -hy / hn, -hz / hn
-        p = ux * fx + uy * fy + uz * fz
-        dx, dy, dz = ux - p * fx, uy - p * fy, uz - p * fz
-        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if dn < _PARALLEL:
-        # nadir
-        rn = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if rn > 0.0:
-            ux, uy, uz = -rx / rn, -ry / rn, -rz / rn
-            p = ux * fx + uy * fy + uz * fz
-            dx, dy, dz = ux - p * fx, uy - p * fy, uz - p * fz
-            dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if dn < _PARALLEL:
+    p = hx * fx + hy * fy + hz * fz
+    dx, dy, dz = p * fx - hx, p * fy - hy, p * fz - hz
+    d2 = dx * dx + dy * dy + dz * dz
+    if not d2 > _PARALLEL * _PARALLEL * (hx * hx + hy * hy + hz * hz):
+        # forward (nearly) along the orbit normal, or no orbit normal: nadir
+        p = -(rx * fx + ry * fy + rz * fz)
+        dx, dy, dz = -rx - p * fx, -ry - p * fy, -rz - p * fz
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > _PARALLEL * _PARALLEL * (rx * rx + ry * ry + rz * rz):
             # any perpendicular: the coordinate axis least aligned with forward
             ax, ay, az = abs(fx), abs(fy), abs(fz)
             if ax <= ay and ax <= az:
@@ -83,10 +77,11 @@ def axes_scalar(
                 ux, uy, uz = 0.0, 0.0, 1.0
             p = ux * fx + uy * fy + uz * fz
             dx, dy, dz = ux - p * fx, uy - p * fy, uz - p * fz
-            dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-    dx /= dn
-    dy /= dn
-    dz /= dn
+            d2 = dx * dx + dy * dy + dz * dz
+    k = 1.0 / math.sqrt(d2)
+    dx *= k
+    dy *= k
+    dz *= k
     # right = down x forward
     return (
         fx,

@@ -307,12 +307,19 @@ class PursuitEvasionEnv(gym.Env):
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._params = self.config.params
-        self._state = np.zeros(D.NSTATE)
-        self._buf = D.new_e2_buffer()
-        self._obs = np.zeros(D.NOBS)
-        self._info = np.zeros(D.NINFO)
-        self._cmd = np.zeros(D.NCMD)
+        # one-row batches: the single env runs the batched kernel itself (same code, same bits)
+        self._S1 = np.zeros((1, D.NSTATE))
+        self._obs1 = np.zeros((1, D.NOBS))
+        self._info1 = np.zeros((1, D.NINFO))
+        self._cmd1 = np.zeros((1, D.NCMD))
+        self._live1 = np.ones(1, dtype=np.bool_)
+        self._state, self._obs, self._info, self._cmd = self._S1[0], self._obs1[0], self._info1[0], self._cmd1[0]
+        self._set_buffer(D.new_e2_buffer(1))
         self._has_reset = False
+
+    def _set_buffer(self, buf: NDArray[np.float64]) -> None:
+        self._buf = buf
+        self._buf1 = buf[None]
 
     # -- Gymnasium API ----------------------------------------------------------------------
 
@@ -324,8 +331,7 @@ class PursuitEvasionEnv(gym.Env):
         D.reset_env(self._state, self._params, y, cfg.pursuer_propellant * C.KG_PER_UNIT,
                     cfg.evader_propellant * C.KG_PER_UNIT, self._buf, self._obs, self._info)
         if cfg.uses_e2:
-            self._buf = D.new_e2_buffer()
-            self._buf = D.ensure_e2_coverage(self._state, self._buf, self.np_random, 0.0)
+            self._set_buffer(D.ensure_e2_coverage(self._state, D.new_e2_buffer(), self.np_random, 0.0))
             D.start_e2_if_in_range(self._state, self._params, self._buf)
         self._has_reset = True
         return self._obs.copy(), self._make_info()
@@ -341,9 +347,11 @@ class PursuitEvasionEnv(gym.Env):
         x, y, z, d, ref, vt = parse_action(action)
         cmd = self._cmd
         cmd[0], cmd[1], cmd[2], cmd[3], cmd[4], cmd[5] = x, y, z, d, ref, vt
-        if self.config.uses_e2:
-            self._buf = D.ensure_e2_coverage(self._state, self._buf, self.np_random, d)
-        D.step_env(self._state, self._params, cmd, self._buf, self._obs, self._info)
+        if self.config.uses_e2 and self._state[D.E2_COVER] < d + 2.0:
+            buf = D.ensure_e2_coverage(self._state, self._buf, self.np_random, d)
+            if buf is not self._buf:
+                self._set_buffer(buf)
+        D.step_rows(self._S1, self._params, self._cmd1, self._buf1, self._live1, self._obs1, self._info1)
         done = float(self._state[D.DONE])
         info = self._make_info()
         reward = -info["weighted_score"] if done != 0.0 else 0.0
