@@ -70,8 +70,8 @@ def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str,
               captured: bool, decisions: list[Any], charged: list[float], wall_time: float,
               extra: dict[str, Any] | None = None) -> EpisodeResult:
     """Build the result from the final env info and the operator's decisions."""
-    model = [d for d in decisions if d.source == "model"]
-    lat = np.array([d.latency_s for d in model] or [0.0])
+    asked = [d for d in decisions if d.source != "fewshot"]  # hand-written replies cost no thinking
+    lat = np.array([d.latency_s for d in asked] or [0.0])
     reasons = Counter(failure_kind(d.error) for d in decisions if d.error)
     return EpisodeResult(
         scenario=scenario, seed=seed, operator=operator,

@@ -41,23 +41,32 @@ def _fmt(v: Any, key: str) -> str:
     return str(v)
 
 
-def _meta(rec: dict[str, Any]) -> dict[str, Any]:
-    """Model file size and parameter count from the operator record, then models.toml."""
-    op = rec.get("operator") or {}
-    size = op.get("size") or op.get("size_bytes")
-    params = op.get("parameters") or op.get("params")
-    name = rec["job"].get("model")
-    if name and (size is None or params is None):
-        try:
-            import backends
+def parameter_count(text: Any) -> float | None:
+    """"135M" -> 1.35e8, "1.5B" -> 1.5e9; numbers pass through; unknown -> None."""
+    if isinstance(text, (int, float)):
+        return float(text)
+    if not isinstance(text, str) or not text.strip():
+        return None
+    t = text.strip().upper()
+    scale = {"K": 1e3, "M": 1e6, "B": 1e9, "T": 1e12}.get(t[-1])
+    try:
+        return float(t[:-1]) * scale if scale else float(t)
+    except ValueError:
+        return None
 
-            entry = backends.registry.get_entry(name) if hasattr(backends, "registry") and hasattr(backends.registry, "get_entry") else None
-            if entry is not None:
-                size = size or getattr(entry, "size", None)
-                params = params or getattr(entry, "parameters", None)
-        except Exception:
-            pass
-    return {"size_mb": size / 1e6 if isinstance(size, (int, float)) and size else None, "params": params}
+
+def _meta(rec: dict[str, Any]) -> dict[str, Any]:
+    """Model file size and parameter count, from the model's models.toml entry."""
+    name = rec["job"].get("model")
+    if not name:
+        return {"size_mb": None, "params": None}
+    try:
+        import backends
+
+        entry = backends.get_entry(name)
+    except Exception:  # a model outside models.toml (a bare path): sizes unknown
+        return {"size_mb": None, "params": None}
+    return {"size_mb": entry.size / 1e6 if entry.size else None, "params": parameter_count(entry.parameters)}
 
 
 def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
@@ -233,7 +242,8 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     ax.set_xscale("log")
     ax.set_xlabel("decision latency p50 [ms]")
     ax.set_ylabel("average closest approach [m]")
-    ax.legend()
+    if front:
+        ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     paths.append(folder / "closest_vs_latency.png")
@@ -248,7 +258,8 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     ax.set_xscale("log")
     ax.set_xlabel("model parameters [millions]")
     ax.set_ylabel("average closest approach [m]")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     paths.append(folder / "closest_vs_size.png")
@@ -264,7 +275,8 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
             ax.hist(lat, bins=20, alpha=0.5, label=n)
     ax.set_xlabel("episode p50 decision latency [ms]")
     ax.set_ylabel("episodes")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     paths.append(folder / "latency_hist.png")
     fig.savefig(paths[-1], dpi=110)
@@ -294,7 +306,8 @@ def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Pat
     ax.set_yscale("log")
     ax.set_xlabel("mission time [s]")
     ax.set_ylabel("distance [m]")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path = folder / "distance_over_time.png"

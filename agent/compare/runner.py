@@ -69,6 +69,8 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
 
     def accept(record: dict[str, Any]) -> None:
         nonlocal finished
+        if "key" not in record:  # a worker's hello
+            return
         record["study"] = study.name
         record["environment"] = env_record
         store.append(record)

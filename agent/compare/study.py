@@ -108,8 +108,8 @@ def _require(cond: bool, where: str, msg: str) -> None:
 
 
 def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
-    unknown = set(table) - PROFILE_KEYS
-    _require(not unknown, where, f"unknown key {sorted(unknown)[0]!r} in profile {name!r}; allowed: {', '.join(sorted(PROFILE_KEYS))}")
+    unknown = sorted(set(table) - PROFILE_KEYS)
+    _require(not unknown, where, f"unknown key {unknown[0] if unknown else ''!r} in profile {name!r}; allowed: {', '.join(sorted(PROFILE_KEYS))}")
     merged = {**BUILTIN_PROFILES.get(name, BUILTIN_PROFILES["ground"]), **table}
     _require(isinstance(merged["threads"], int) and merged["threads"] >= 0, where, f"profile {name!r}: threads must be an integer >= 0 (0 = all cores)")
     _require(isinstance(merged["memory_gib"], (int, float)) and merged["memory_gib"] >= 0, where, f"profile {name!r}: memory_gib must be a number >= 0 (0 = no cap)")
@@ -129,8 +129,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     from agent.policies import POLICIES
     from agent.strategies import StrategyError, parse
 
-    unknown = set(data) - TOP_KEYS
-    _require(not unknown, where, f"unknown key {sorted(unknown)[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
+    unknown = sorted(set(data) - TOP_KEYS)
+    _require(not unknown, where, f"unknown key {unknown[0] if unknown else ''!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
     profiles = {n: _profile(n, {}, where) for n in BUILTIN_PROFILES}
     for n, table in data.get("profiles", {}).items():
         _require(isinstance(table, dict), where, f"profiles.{n} must be a table")

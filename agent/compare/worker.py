@@ -18,10 +18,16 @@ OOM_WORDS = ("memory", "alloc", "mmap", "failed to load", "cannot allocate", "ba
 
 
 def limit_memory(gib: float) -> None:
-    """Cap this process's address space (0 = no cap)."""
+    """Cap this process's address space (0 = no cap). Only the soft limit: see `lift_memory_cap`."""
     if gib and gib > 0:
-        cap = int(gib * 2**30)
-        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        resource.setrlimit(resource.RLIMIT_AS, (int(gib * 2**30), hard))
+
+
+def lift_memory_cap() -> None:
+    """Back to the hard limit, to tell "too big for the cap" from "broken" by loading again."""
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (hard, hard))
 
 
 def peak_rss_mb() -> float:
@@ -49,6 +55,16 @@ def _operator(job: dict[str, Any]) -> Any:
                           temperature=float(run.get("temperature", 0.0)))
 
 
+def _loads_uncapped(job: dict[str, Any]) -> bool:
+    """True when the operator that failed under the cap builds without it: the cap was the cause."""
+    lift_memory_cap()
+    try:
+        _operator(job)
+    except BaseException:  # noqa: BLE001
+        return False
+    return True
+
+
 def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) -> None:
     """Fly `jobs` (same model, same profile) and put one record per episode on `queue`."""
     gib = float(jobs[0]["profile"]["memory_gib"])
@@ -59,6 +75,9 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
                    "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **base, **fields})
 
+    # Start the queue's feeder thread (and its stack) before the cap, so a worker over its cap
+    # can still say why.
+    queue.put({"hello": os.getpid()})
     try:
         limit_memory(gib)
         import sim
@@ -69,9 +88,12 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         load_s = time.perf_counter() - load_start
         info = operator.describe()
     except BaseException as exc:  # noqa: BLE001 - every failure becomes a row, the study goes on
-        status = "out_of_memory" if looks_like_oom(exc, capped) else "error"
+        status = "out_of_memory" if looks_like_oom(exc, capped) or (capped and _loads_uncapped(jobs[0])) else "error"
+        error = f"{type(exc).__name__}: {exc}"[:500]
+        if status == "out_of_memory":
+            error = f"does not fit in {gib:g} GiB (it loads without the cap): {error}"
         for job in jobs:
-            send(job, status, error=f"{type(exc).__name__}: {exc}"[:500])
+            send(job, status, error=error)
         return
 
     for i, job in enumerate(jobs):

@@ -1,0 +1,95 @@
+"""Decision latency as the operator meets it: real observations, real strategy prompts, the
+conversation growing turn by turn so the prefix cache works as in an episode.
+
+The backend benchmark times one engine call on a fixed prompt; this one times `LLMOperator.decide`
+over a flown trajectory, per prompt style, which is the figure that decides how stale a model's
+commands are in flight.
+
+    python -m benchmarks.agent_bench [--models smollm2-135m] [--n 12]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+from typing import Any
+
+GOALS_MS = {"smollm2-135m": 840.0, "qwen2.5-coder-0.5b": 2000.0}
+STRATEGIES = ("augmented", "compact")
+
+
+def observations(n: int, scenario: str = "pe1_e3_i3") -> list[Any]:
+    """n observations 5 s apart along a predictive-policy approach (varied, realistic states)."""
+    import sim
+    from agent.policies import PredictivePolicy
+
+    env = sim.make(scenario)
+    obs, _ = env.reset(seed=0)
+    policy = PredictivePolicy()
+    out = []
+    for _ in range(n):
+        out.append(obs.copy())
+        obs, _, term, trunc, _ = env.step(policy.decide(obs).command.kspdg_action(5.0))
+        if term or trunc:
+            obs, _ = env.reset(seed=1)
+    return out
+
+
+def bench(model: str, strategy: str, obs: list[Any], threads: int | None = None) -> dict[str, Any]:
+    """Latency of n consecutive decisions of one operator (the first is cold)."""
+    import backends
+    from agent.operator import LLMOperator
+
+    overrides = {"threads": threads} if threads else {}
+    engine = backends.load(model, **overrides)
+    try:
+        op = LLMOperator(engine, strategy)
+        decisions = [op.decide(o) for o in obs]
+    finally:
+        engine.close()
+    warm = decisions[1:]
+    lat = [d.latency_s * 1000 for d in warm]
+    lat_sorted = sorted(lat)
+    return {
+        "model": model, "strategy": strategy, "n": len(warm),
+        "first_ms": decisions[0].latency_s * 1000,
+        "p50_ms": statistics.median(lat), "p95_ms": lat_sorted[min(len(lat) - 1, int(0.95 * len(lat)))],
+        "new_prompt_tokens": statistics.median(d.prompt_tokens - d.cached_tokens for d in warm),
+        "prompt_tokens": statistics.median(d.prompt_tokens for d in warm),
+        "completion_tokens": statistics.median(d.completion_tokens for d in warm),
+        "valid": f"{sum(d.command is not None for d in decisions)}/{len(decisions)}",
+        "goal_ms": GOALS_MS.get(model),
+    }
+
+
+def run(models: list[str] | None = None, n: int = 12, threads: int | None = None) -> list[dict[str, Any]]:
+    """One row per installed model x prompt style."""
+    from backends import list_models
+
+    installed = {r["name"] for r in list_models() if r["installed"]}
+    models = models or [m for m in GOALS_MS if m in installed]
+    obs = observations(n + 1)
+    return [bench(m, s, obs, threads) for m in models for s in STRATEGIES]
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    cols = ["model", "strategy", "n", "first_ms", "p50_ms", "p95_ms", "new_prompt_tokens", "completion_tokens", "valid", "goal_ms"]
+    lines = [" | ".join(cols)]
+    for r in rows:
+        lines.append(" | ".join(f"{r[c]:.0f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
+        if r["goal_ms"]:
+            lines[-1] += "  <- goal met" if r["p50_ms"] <= r["goal_ms"] else "  <- goal NOT met"
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default="")
+    ap.add_argument("--n", type=int, default=12)
+    ap.add_argument("--threads", type=int)
+    args = ap.parse_args(argv)
+    print("operator decision latency (llamacpp; decision 1 cold, then the conversation's prefix cached)")
+    print(format_table(run([m for m in args.models.split(",") if m] or None, args.n, args.threads)))
+
+
+if __name__ == "__main__":
+    main()

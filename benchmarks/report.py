@@ -1,0 +1,37 @@
+"""Runs the benchmark suites and prints their tables, each figure beside its target.
+
+Benchmarks, not tests: these machines are shared and noisy, so speed is reported, never asserted.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+SUITES = ("sim", "backend", "agent")
+
+
+def main(argv: list[str]) -> int:
+    suites = argv or list(SUITES)
+    unknown = [s for s in suites if s not in SUITES]
+    if unknown:
+        print(f"unknown suite {unknown[0]!r}; choose from {', '.join(SUITES)}")
+        return 2
+    print(f"benchmarks on {os.cpu_count()} CPU threads, {time.strftime('%Y-%m-%d %H:%M')}; load average "
+          f"{os.getloadavg()[0]:.1f} at start (figures are only comparable within one run)\n")
+    if "sim" in suites:
+        from benchmarks import sim_bench
+
+        print("== simulator ==")
+        print(sim_bench.format_table(sim_bench.run()) + "\n")
+    if "backend" in suites:
+        from benchmarks import backend_bench
+
+        print("== backends: one engine call, fixed ~400-token prompt ==")
+        backend_bench.main([])
+        print()
+    if "agent" in suites:
+        from benchmarks import agent_bench
+
+        print("== operator: decisions along a flown trajectory, real strategy prompts ==")
+        print(agent_bench.format_table(agent_bench.run()) + "\n")
+    return 0

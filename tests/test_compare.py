@@ -1,0 +1,140 @@
+"""`agent compare`: a study runs end to end, resumes after a kill without duplicates, and a
+memory cap too small for a model is an out-of-memory row while the study goes on."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agent.compare.report import write_report
+from agent.compare.runner import run_study
+from agent.compare.store import ResultStore
+from agent.compare.study import StudyError, build, load
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENT = str(Path(sys.executable).with_name("agent"))
+
+
+def _rows(report: str, heading: str) -> list[list[str]]:
+    part = report.split(f"## {heading}")[1].split("\n## ")[0]
+    lines = [ln for ln in part.splitlines() if ln.startswith("| ") and "---" not in ln]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    return [header] + [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[1:]]
+
+
+def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
+    onboard = load(ROOT / "studies/onboard.toml")
+    assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0
+    models = {j.model for j in onboard.jobs if j.model}
+    assert models == {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
+    assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
+    assert len(onboard.jobs) == (4 + 3) * 4 * 5
+    paper = load(ROOT / "studies/paper.toml")
+    assert {j.strategy for j in paper.jobs if j.model} >= {"augmented", "augmented+fewshot", "cot", "finetuned", "baseline"}
+    assert len({j.key for j in paper.jobs}) == len(paper.jobs)
+
+
+@pytest.mark.parametrize("data,message", [
+    ({"scenarios": ["pe1_e9_i3"], "baselines": ["naive"]}, "unknown scenario 'pe1_e9_i3'"),
+    ({"scenarios": ["pe1_e1_i3"], "baselines": ["smart"]}, "unknown baseline 'smart'"),
+    ({"scenarios": ["pe1_e1_i3"], "models": ["smollm2-135m"], "strategies": ["cot+fewshot"]}, "fewshot replies"),
+    ({"scenarios": ["pe1_e1_i3"], "baselines": ["naive"], "profile": "space"}, "profile 'space' is not defined"),
+    ({"scenarios": ["pe1_e1_i3"], "baselines": ["naive"], "colour": 1}, "unknown key 'colour'"),
+    ({"scenarios": ["pe1_e1_i3"], "baselines": ["naive"], "profiles": {"tiny": {"memory_gib": -1}}, "profile": "tiny"}, "memory_gib"),
+])
+def test_bad_studies_name_the_field(data, message):
+    with pytest.raises(StudyError, match=message):
+        build(data, "my-study.toml")
+
+
+def _baseline_study(seeds: int):
+    return {"name": "resume", "scenarios": ["pe1_e1_i3", "pe1_e2_i3"], "baselines": ["naive", "predictive"],
+            "seeds": seeds, "profiles": {"exact": {"latency": "none"}}, "profile": "exact",
+            "env": {"episode_timeout": 60.0}}
+
+
+def test_resume_after_a_kill_gives_the_clean_runs_episode_set_without_duplicates(tmp_path):
+    study_file = tmp_path / "resume.toml"
+    study_file.write_text('name = "resume"\nscenarios = ["pe1_e1_i3", "pe1_e2_i3"]\nbaselines = ["naive", "predictive"]\n'
+                          'seeds = 4\nprofile = "exact"\n[profiles.exact]\nlatency = "none"\n[env]\nepisode_timeout = 60.0\n')
+    assert load(study_file).jobs == build(_baseline_study(seeds=4), "x").jobs
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    cmd = [AGENT, "compare", str(study_file), "--out", str(killed), "--batch-size", "2", "--workers", "1"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    results = killed / "results.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and (not results.exists() or len(results.read_text().splitlines()) < 3):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole study, workers included, mid-run
+    proc.wait()
+    partial = len(results.read_text().splitlines())
+    assert 3 <= partial < 16, "the kill should land mid-study"
+
+    assert subprocess.run(cmd, cwd=ROOT, capture_output=True, timeout=600).returncode == 0
+    run_study(build(_baseline_study(seeds=4), "resume.toml"), clean, workers=1)
+
+    raw = [json.loads(ln) for ln in results.read_text().splitlines()]
+    ok_keys = [r["key"] for r in raw if r["status"] == "ok"]
+    assert len(ok_keys) == len(set(ok_keys)) == 16  # every episode exactly once
+    resumed = ResultStore(results).records()
+    fresh = ResultStore(clean / "results.jsonl").records()
+    assert set(resumed) == set(fresh)
+    for key in fresh:  # same seeds, same simulator: the same episodes, bit for bit
+        assert resumed[key]["result"]["closest_approach"] == fresh[key]["result"]["closest_approach"]
+
+
+@pytest.mark.slow
+def test_small_study_end_to_end_report_has_every_column_with_real_values(tmp_path):
+    study = build({"name": "small", "models": ["smollm2-135m"], "strategies": ["compact+fewshot", "augmented+fewshot"],
+                   "baselines": ["lambert"], "scenarios": ["pe1_e1_i3", "pe1_e3_i3"], "seeds": 2, "profile": "onboard",
+                   "env": {"episode_timeout": 40.0}}, "small.toml")
+    store = run_study(study, tmp_path)
+    records = store.records()
+    assert len(records) == 2 * 2 * 2 + 2 * 2 and all(r["status"] == "ok" for r in records.values()), \
+        [r.get("error") for r in records.values() if r["status"] != "ok"]
+    rec = next(r for r in records.values() if r["job"]["model"])
+    assert rec["environment"]["cpu"] and rec["environment"]["packages"]["llama-cpp-python"]
+    assert rec["operator"]["sha256"] == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
+    assert rec["job"]["profile"]["threads"] == 1 and rec["peak_memory_mb"] > 50
+
+    report = write_report(tmp_path).read_text()
+    for scenario in ("PE1_E1_I3", "PE1_E3_I3"):
+        rows = _rows(report, scenario)
+        header, body = rows[0], rows[1:]
+        model_rows = [r for r in body if r[0].startswith("smollm2-135m")]
+        assert len(model_rows) == 2 and any(r[0] == "lambert" for r in body)
+        for row in model_rows:
+            cells = dict(zip(header, row))
+            for col, cell in cells.items():
+                assert cell not in ("-", "", "nan"), f"{scenario} {row[1]}: column {col!r} is empty"
+            assert float(cells["avg [m]"]) > 0 and float(cells["latency p50 [ms]"]) > 10
+            assert cells["params"] == "135M" and float(cells["file [MB]"]) == pytest.approx(98.4, abs=0.1)
+    assert "Published, not ours" in report and "328.2" in report
+    for png in ("closest_vs_latency", "closest_vs_size", "distance_over_time", "latency_hist"):
+        assert (tmp_path / "plots" / f"{png}.png").stat().st_size > 5000
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + len(records)
+
+    # --report regenerates from the results alone, without flying
+    (tmp_path / "report.md").unlink()
+    assert subprocess.run([AGENT, "compare", "--report", str(tmp_path)], capture_output=True, timeout=300).returncode == 0
+    assert (tmp_path / "report.md").read_text() == report
+
+
+@pytest.mark.slow
+def test_a_memory_cap_too_small_for_the_model_is_an_out_of_memory_row_and_the_study_goes_on(tmp_path):
+    study = build({"name": "tiny", "models": ["smollm2-135m"], "baselines": ["naive"], "scenarios": ["pe1_e1_i3"],
+                   "seeds": 2, "profiles": {"tiny": {"threads": 1, "memory_gib": 0.8, "n_ctx": 8192}}, "profile": "tiny",
+                   "env": {"episode_timeout": 30.0}}, "tiny.toml")
+    records = run_study(study, tmp_path).records()
+    model = [r for r in records.values() if r["job"]["model"]]
+    naive = [r for r in records.values() if r["job"]["policy"]]
+    assert len(model) == 2 and all(r["status"] == "out_of_memory" for r in model), [r.get("error") for r in model]
+    # The naive baseline flies under the same 0.8 GiB cap (its process maps about 0.5; the model with an 8k context, 1.1).
+    assert len(naive) == 2 and all(r["status"] == "ok" for r in naive), [r.get("error") for r in naive]
+    assert all("does not fit in 0.8 GiB" in r["error"] for r in model), [r["error"] for r in model]
+    report = write_report(tmp_path).read_text()
+    assert "out of memory" in report
