@@ -15,9 +15,14 @@ from typing import Any
 
 import gymnasium
 
+# submodules as attributes (``sim.frames.body_axes``...); nothing here compiles until first use
+from sim import constants, evaders, frames, kepler, observation, predict, scenarios  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
 
-__all__ = ["make", "make_vec", "SCENARIOS", "Scenario", "GYM_IDS"]
+__all__ = [
+    "make", "make_vec", "SCENARIOS", "Scenario", "GYM_IDS",
+    "constants", "evaders", "frames", "kepler", "observation", "predict", "scenarios",
+]
 
 
 def make(name: str, **options: Any) -> gymnasium.Env:

@@ -1,8 +1,9 @@
 """The array core shared by the single and the batched environment.
 
-One episode's complete state is a float64 row (layout below); :func:`step_env` advances one row by
-one KSPDG action and :func:`step_rows` advances many rows with the very same code, so
-the two environments agree bit for bit. Everything here is scalar loops compiled by numba.
+One episode's complete state is a float64 row (layout below). :func:`step_rows` advances rows by
+one KSPDG action each; the single env calls it with a one-row batch and the batched env with
+slices of many rows, so the two run the very same compiled code and agree bit for bit.
+Everything here is scalar loops compiled by numba (cached on disk after the first run).
 
 How a step is simulated
 -----------------------
@@ -23,6 +24,9 @@ exact re-evaluation, which feed the closest-approach metric, and (b) the instant
 crosses the capture distance, E3's evade distance or E2's control range. At such a crossing the
 step is cut, the state re-evaluated exactly there, and the episode ends or the evader switches
 (E3 then holds its new mode for one 0.02 s physics tick before it may switch back).
+
+E2's random bursts are drawn in Python from the episode's numpy Generator into a per-row buffer
+(:func:`ensure_e2_coverage`) before each step, so the compiled code never touches randomness.
 """
 
 from __future__ import annotations
