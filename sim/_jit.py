@@ -13,11 +13,9 @@ try:  # pragma: no cover - exercised implicitly
     import numba as _numba
 
     HAVE_NUMBA = True
-    prange = _numba.prange
 except ImportError:  # pragma: no cover
     _numba = None
     HAVE_NUMBA = False
-    prange = range
 
 
 def njit(*args: Any, **kwargs: Any) -> Callable:

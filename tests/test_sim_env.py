@@ -447,6 +447,8 @@ def test_e3_fires_only_inside_200_m():
         if d < 400.0:  # finer steps near the threshold so each step is nearly monotone in distance
             act["burn_vec"][3] = 0.25
         o, _, term, trunc, info = env.step(act)
+        if dist(o) < 195.0 or dist(o) > 205.0:
+            assert env.evader_evading == (dist(o) < 200.0)
         steps.append((dist(prev), dist(o), o[0] - prev[0], info["evader_fuel_usage"], prev, o))
         prev = o
         if term or trunc:

@@ -5,9 +5,17 @@ import numpy as np
 import pytest
 
 import sim
-from test_sim_env import pd_action
 
 N = 4
+
+
+def pd_action(o):
+    """The closing controller of test_sim_env (inertial thrust in newtons)."""
+    rel = o[9:12] - o[3:6]
+    relv = o[12:15] - o[6:9]
+    d = np.linalg.norm(rel)
+    force = 0.5 * (relv + rel / d * min(25.0, 0.05 * d + 1.0)) * o[1]
+    return {"burn_vec": [*force, 1.0], "ref_frame": 1, "vec_type": 1}
 
 
 def naive(o):
