@@ -15,7 +15,7 @@ from typing import Any
 
 DEFAULT_MODEL = "smollm2-135m"
 DEFAULT_SCENARIO = "pe1_e3_i3"
-DEFAULT_STRATEGY = "augmented+fewshot"
+DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU
 
 
 class UsageError(Exception):

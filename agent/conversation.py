@@ -27,7 +27,7 @@ class Conversation:
     system: str
     count_tokens: Callable[[str], int]
     budget: int = 4096
-    refill: float = 0.6
+    refill: float = 0.5  # each trim re-evaluates what it keeps: lower = rarer, cheaper re-reads, less history
     max_turns: int | None = None
     turns: list[Turn] = field(default_factory=list)
 

@@ -36,13 +36,13 @@ class LLMOperatorAgent(KSPDGBaseAgent):
     """KSPDG agent whose `get_action` asks an `agent` operator (model or baseline)."""
 
     def __init__(self, operator: Any = None, *, model: str | None = None, backend: str | None = None,
-                 strategy: str = "augmented+fewshot", burn: float = 5.0, on_failure: str = "coast",
+                 strategy: str | None = None, burn: float = 5.0, on_failure: str = "coast",
                  **options: Any) -> None:
         super().__init__()
         if operator is None:
-            from agent.cli import build_operator
+            from agent.cli import DEFAULT_STRATEGY, build_operator
 
-            operator = build_operator(model=model, backend=backend, strategy=strategy, **options)
+            operator = build_operator(model=model, backend=backend, strategy=strategy or DEFAULT_STRATEGY, **options)
         self.operator = operator
         self.burn = float(burn)
         self.on_failure = on_failure

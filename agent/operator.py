@@ -19,6 +19,7 @@ from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
+DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,8 @@ class LLMOperator:
         self.horizon = horizon
         self.max_turns = max_turns
         context = int(getattr(backend, "context_length", 4096) or 4096)
-        self.context_budget = context_budget or max(256, context - self.max_tokens - 64)
+        # History beyond ~2k tokens buys small models nothing but attention time on a CPU.
+        self.context_budget = context_budget or max(256, min(context - self.max_tokens - 64, DEFAULT_BUDGET))
         self.fewshot = (fewshot or FewShotSchedule()) if self.strategy.fewshot else None
         self.name = f"{getattr(backend, 'name', 'model')}:{self.strategy.name}"
         self.reset()

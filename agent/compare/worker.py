@@ -73,6 +73,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
 
     def send(job: dict[str, Any], status: str, **fields: Any) -> None:
         queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
+                   "load_average": os.getloadavg()[0],
                    "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **base, **fields})
 
     # Start the queue's feeder thread (and its stack) before the cap, so a worker over its cap
