@@ -104,6 +104,9 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
                 latencies=[r["latency_p50"] for r in res],
             )
+            if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
+                for k in ("failure_rate", "prompt_tokens", "completion_tokens", "tokens_per_s"):
+                    row[k] = None
         out[scenario].append(row)
     return dict(out)
 
@@ -164,7 +167,8 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     profile = records[-1]["job"]["profile"]
     lines = [f"# Study: {study}", "",
              f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} threads, "
-             f"memory cap {profile['memory_gib'] or 'none'} GiB, context {profile['n_ctx']}, latency {profile['latency']}). "
+             f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
+             f"context {profile['n_ctx']}, latency {profile['latency']}). "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
              "Closest approach (CA) in metres, over the continuous trajectory; latency per model decision; "
              "failure rate = replies without a valid action over model decisions; tok/s = new prompt plus "
