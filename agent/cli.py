@@ -231,17 +231,17 @@ def _models(args: argparse.Namespace) -> int:
         con.print(table)
         return 0
     if args.models_command == "fetch":
-        path = backends.fetch_model(args.name)
-        con.print(f"{args.name}: {path}")
+        row = backends.fetch_model(args.name)
+        what = "fetched and verified" if row.get("fetched") else "already installed, verified"
+        con.print(f"{row['name']}: {what}: {row.get('path')}", soft_wrap=True)
         return 0
     if args.models_command == "verify":
         rows = backends.verify_models(args.names or None)
-        bad = 0
         for row in rows:
-            ok = row.get("verified")
-            bad += ok is False
-            con.print(f"{row['name']}: {'ok' if ok else ('not installed' if ok is None else 'sha256 MISMATCH')}")
-        return 1 if bad else 0
+            status = "ok" if row["ok"] else f"FAILED: {row.get('error')}"
+            detail = row.get("note") or row.get("path") or ""
+            con.print(f"{row['name']}: {status}" + (f" ({detail})" if detail and row["ok"] else ""), soft_wrap=True)
+        return 0 if all(r["ok"] for r in rows) else 1
     return 0
 
 

@@ -62,3 +62,14 @@ def test_user_errors_print_one_line_naming_the_fix_and_exit_2(args, message):
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     assert message in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_models_list_verify_and_fetch_report_the_installed_default_model():
+    listing = agent("models", "list")
+    assert listing.returncode == 0
+    row = next(ln for ln in listing.stdout.splitlines() if "smollm2-135m" in ln)
+    assert "yes" in row and "98 MB" in row
+    verify = agent("models", "verify", "smollm2-135m")
+    assert verify.returncode == 0 and verify.stdout.startswith("smollm2-135m: ok")
+    fetch = agent("models", "fetch", "smollm2-135m")  # idempotent: nothing to do, still verified
+    assert fetch.returncode == 0 and "already installed, verified" in fetch.stdout

@@ -17,6 +17,17 @@ from typing import Any
 OOM_WORDS = ("memory", "alloc", "mmap", "failed to load", "cannot allocate", "bad_alloc")
 
 
+def die_with_parent() -> None:
+    """Linux: have the kernel kill this worker when the study process dies (kill -9 included)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the getppid() check between episodes remains
+        pass
+
+
 def limit_memory(gib: float) -> None:
     """Cap this process's address space (0 = no cap). Only the soft limit: see `lift_memory_cap`."""
     if gib and gib > 0:
@@ -76,6 +87,9 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
                    "load_average": os.getloadavg()[0],
                    "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), **base, **fields})
 
+    die_with_parent()
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        return
     # Start the queue's feeder thread (and its stack) before the cap, so a worker over its cap
     # can still say why.
     queue.put({"hello": os.getpid()})
