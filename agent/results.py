@@ -11,10 +11,7 @@ from typing import Any
 
 import numpy as np
 
-METRICS = (
-    "closest_approach", "closest_approach_time", "closest_approach_speed",
-    "closest_approach_pursuer_fuel_usage", "pursuer_fuel_usage", "evader_fuel_usage", "weighted_score",
-)
+from sim.dynamics import INFO_KEYS as METRICS  # KSPDG's metric names, as the simulator reports them
 
 
 @dataclass

@@ -219,6 +219,16 @@ def pareto(points: list[tuple[float, float]]) -> list[int]:
     return sorted(keep, key=lambda i: points[i][0])
 
 
+def _save(fig: Any, ax: Any, path: Path, plt: Any) -> Path:
+    """Legend (when something is labelled), layout, PNG, close."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, Any]]], folder: Path) -> list[Path]:
     """The four comparison figures (PNG)."""
     import matplotlib
@@ -246,13 +256,8 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     ax.set_xscale("log")
     ax.set_xlabel("decision latency p50 [ms]")
     ax.set_ylabel("average closest approach [m]")
-    if front:
-        ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(folder / "closest_vs_latency.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, ax, folder / "closest_vs_latency.png", plt))
 
     fig, ax = plt.subplots(figsize=(7, 5))
     for n in names:
@@ -262,13 +267,8 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     ax.set_xscale("log")
     ax.set_xlabel("model parameters [millions]")
     ax.set_ylabel("average closest approach [m]")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(folder / "closest_vs_size.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, ax, folder / "closest_vs_size.png", plt))
 
     paths.append(_distance_plot(records, folder, plt))
 
@@ -279,42 +279,39 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
             ax.hist(lat, bins=20, alpha=0.5, label=n)
     ax.set_xlabel("episode p50 decision latency [ms]")
     ax.set_ylabel("episodes")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(folder / "latency_hist.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, ax, folder / "latency_hist.png", plt))
     return paths
+
+
+def _series(rec: dict[str, Any], root: Path) -> tuple[Any, Any] | None:
+    """(time, distance) of an episode: from its record, else from its transcript if still there."""
+    if rec.get("series"):
+        return rec["series"]["t"], rec["series"]["distance"]
+    path = root / rec.get("transcript", "")
+    if not rec.get("transcript") or not path.exists():
+        return None
+    from agent import transcript as tr
+    from agent.plots import steps_array
+
+    obs = steps_array(tr.read(path))
+    return obs[:, 0], np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
 
 
 def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Path:
     """Distance over time, one line per model or baseline, for the first scenario and seed run."""
-    from agent import transcript as tr
-    from agent.plots import steps_array
-
-    ok = [r for r in records if r["status"] == "ok" and r.get("transcript")]
+    ok = [r for r in records if r["status"] == "ok"]
     fig, ax = plt.subplots(figsize=(8, 5))
     if ok:
         scenario, seed = ok[0]["job"]["scenario"], min(r["job"]["seed"] for r in ok)
         for r in ok:
             if r["job"]["scenario"] != scenario or r["job"]["seed"] != seed:
                 continue
-            path = folder.parent / r["transcript"]
-            if not path.exists():
-                continue
-            obs = steps_array(tr.read(path))
-            d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
-            ax.plot(obs[:, 0], d, label=f"{r['job']['subject']} {r['job']['strategy']}".replace(" -", ""))
+            series = _series(r, folder.parent)
+            if series is not None:
+                ax.plot(*series, label=f"{r['job']['subject']} {r['job']['strategy']}".replace(" -", ""))
         ax.set_title(f"{scenario}, seed {seed}")
     ax.set_yscale("log")
     ax.set_xlabel("mission time [s]")
     ax.set_ylabel("distance [m]")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = folder / "distance_over_time.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, folder / "distance_over_time.png", plt)

@@ -66,6 +66,18 @@ def _operator(job: dict[str, Any]) -> Any:
                           temperature=float(run.get("temperature", 0.0)))
 
 
+def distance_series(transcript: Path) -> dict[str, list[float]]:
+    """Mission time and distance at every step, so reports can plot without the transcripts."""
+    import numpy as np
+
+    from agent import transcript as tr
+    from agent.plots import steps_array
+
+    obs = steps_array(tr.read(transcript))
+    d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
+    return {"t": [round(float(x), 2) for x in obs[:, 0]], "distance": [round(float(x), 2) for x in d]}
+
+
 def _loads_uncapped(job: dict[str, Any]) -> bool:
     """True when the operator that failed under the cap builds without it: the cap was the cause."""
     lift_memory_cap()
@@ -134,4 +146,4 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
                 return
             continue
         send(job, "ok", result=result.to_dict(), operator=info, load_seconds=load_s,
-             transcript=str(transcript.relative_to(out_dir)))
+             transcript=str(transcript.relative_to(out_dir)), series=distance_series(transcript))
