@@ -100,14 +100,16 @@ class LLMOperator:
         self.strategy = parse(strategy)
         self.format = action_format(self.strategy.action_name, reasoning=self.strategy.wants_reasoning,
                                     reasoning_max_chars=reasoning_max_chars)
-        self.max_tokens = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0))
+        # None: the backend's safe budget for the format (what the grammar can emit; 256 in free mode).
+        self.max_tokens = max_tokens
+        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0))
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
         self.max_turns = max_turns
         context = int(getattr(backend, "context_length", 4096) or 4096)
         # History beyond ~2k tokens buys small models nothing but attention time on a CPU.
-        self.context_budget = context_budget or max(256, min(context - self.max_tokens - 64, DEFAULT_BUDGET))
+        self.context_budget = context_budget or max(256, min(context - reserve - 64, DEFAULT_BUDGET))
         self.fewshot = (fewshot or FewShotSchedule()) if self.strategy.fewshot else None
         self.name = f"{getattr(backend, 'name', 'model')}:{self.strategy.name}"
         self.reset()
