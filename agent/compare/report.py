@@ -117,14 +117,20 @@ def published_rows() -> list[dict[str, Any]]:
     return data["row"]
 
 
+def _name(subject: str) -> str:
+    """`smollm2-135m@default` -> `smollm2-135m` (the backend is named only when it was chosen)."""
+    return subject.removesuffix("@default")
+
+
 def _table(rows: list[dict[str, Any]]) -> list[str]:
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for row in rows:
         if row["status"] != "ok":
-            cells = [row["subject"], row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {(row.get('error') or '')[:80]}"]
+            why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
+            cells = [_name(row["subject"]), row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
             cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
-            cells = [_fmt(row.get(k), k) for k, _ in COLUMNS]
+            cells = [_name(row["subject"])] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -166,7 +172,7 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     study = title or records[-1].get("study", out.name)
     profile = records[-1]["job"]["profile"]
     lines = [f"# Study: {study}", "",
-             f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} threads, "
+             f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} thread(s) per model, "
              f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
              f"context {profile['n_ctx']}, latency {profile['latency']}). "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
@@ -241,7 +247,7 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     for rows in tables.values():
         for row in rows:
             if row["status"] == "ok":
-                by_subject[f"{row['subject']} {row['strategy']}".replace(" -", "")].append(row)
+                by_subject[f"{_name(row['subject'])} {row['strategy']}".replace(" -", "")].append(row)
     names = sorted(by_subject)
     avg_ca = [float(np.mean([r["avg"] for r in by_subject[n]])) for n in names]
     p50 = [max(float(np.median([r["p50"] for r in by_subject[n]])), 0.01) for n in names]
@@ -308,7 +314,7 @@ def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Pat
                 continue
             series = _series(r, folder.parent)
             if series is not None:
-                ax.plot(*series, label=f"{r['job']['subject']} {r['job']['strategy']}".replace(" -", ""))
+                ax.plot(*series, label=f"{_name(r['job']['subject'])} {r['job']['strategy']}".replace(" -", ""))
         ax.set_title(f"{scenario}, seed {seed}")
     ax.set_yscale("log")
     ax.set_xlabel("mission time [s]")
