@@ -150,10 +150,8 @@ def _run(args: argparse.Namespace) -> int:
     results = []
     for i in range(args.episodes):
         seed = args.seed + i
-        folder = out / f"{args.scenario}_seed{seed}"
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
         transcript = folder / "transcript.jsonl"
-        transcript.unlink(missing_ok=True)
         con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {args.latency} -> {folder}")
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
@@ -174,6 +172,16 @@ def _run(args: argparse.Namespace) -> int:
     con.print(results_table(results, title=f"{operator.name} on {args.scenario}"))
     con.print(f"results, transcripts and plots in {out}")
     return 0
+
+
+def _fresh_folder(base: Path) -> Path:
+    """`base`, or `base-2`, `base-3`... if an earlier run's files are there: never overwrite them."""
+    folder, n = base, 1
+    while folder.exists() and any(folder.iterdir()):
+        n += 1
+        folder = base.with_name(f"{base.name}-{n}")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def _replay(args: argparse.Namespace) -> int:

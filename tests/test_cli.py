@@ -73,3 +73,14 @@ def test_models_list_verify_and_fetch_report_the_installed_default_model():
     assert verify.returncode == 0 and verify.stdout.startswith("smollm2-135m: ok")
     fetch = agent("models", "fetch", "smollm2-135m")  # idempotent: nothing to do, still verified
     assert fetch.returncode == 0 and "already installed, verified" in fetch.stdout
+
+
+def test_a_second_run_into_the_same_folder_keeps_the_first_runs_files(tmp_path):
+    out = tmp_path / "run"
+    args = ["run", "--policy", "naive", "--scenario", "pe1_e1_i3", "--out", str(out), "--quiet", "--timeout", "20"]
+    assert main(args) == 0
+    first = (out / "pe1_e1_i3_seed0" / "transcript.jsonl").read_text()
+    assert main(args) == 0
+    assert (out / "pe1_e1_i3_seed0" / "transcript.jsonl").read_text() == first
+    assert (out / "pe1_e1_i3_seed0-2" / "transcript.jsonl").exists()
+    assert len((out / "results.jsonl").read_text().splitlines()) == 2
