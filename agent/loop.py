@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.operator import COAST, Command, Operator, OperatorDecision, action_dict  # noqa: F401
+from agent.operator import COAST, Command, Operator, OperatorDecision
 from agent.results import EpisodeResult, summarise
 from agent.transcript import TranscriptWriter
 
@@ -95,7 +95,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
     operator.reset()
     decisions: list[OperatorDecision] = []
     charged: list[float] = []
-    state = {"latency": None, "command": COAST}
+    state: dict[str, float | None] = {"latency": None}  # the last decision's, for the live line
 
     def on_step(o: np.ndarray, command: Command) -> None:
         if writer:
@@ -128,7 +128,6 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
                 flight.start(decision.command)
             elif on_failure == "coast":
                 flight.start(COAST)
-            state["command"] = flight.command
             flight.advance(max(t0 + interval - float(flight.obs[0]), 0.0))
     finally:
         info = flight.info
