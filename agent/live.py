@@ -44,5 +44,7 @@ def results_table(results: Sequence[Any], title: str = "episode metrics") -> Tab
 
 
 def console(quiet: bool = False) -> Console:
-    """Where the CLI writes; quiet runs keep stdout for the table only."""
-    return Console(stderr=False, quiet=quiet)
+    """Where the CLI writes. Piped output (make demo, CI logs) gets a wide table, not 80 columns."""
+    import sys
+
+    return Console(stderr=False, quiet=quiet, width=None if sys.stdout.isatty() else 160)
