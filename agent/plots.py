@@ -23,6 +23,14 @@ def steps_array(records: Iterable[dict[str, Any]]) -> np.ndarray:
     return np.asarray(rows, dtype=float)
 
 
+def _flat_z(ax, xyz: np.ndarray) -> None:
+    """Keep a near-planar path looking planar: z spans at least a tenth of the x-y extent."""
+    span = max(float(np.ptp(xyz[:, 0])), float(np.ptp(xyz[:, 1])), 1e-9)
+    mid = float(np.mean([xyz[:, 2].min(), xyz[:, 2].max()]))
+    half = max(float(np.ptp(xyz[:, 2])) / 2, span / 20)
+    ax.set_zlim(mid - half, mid + half)
+
+
 def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path]:
     """Write distance.png and trajectory.png for one episode; returns their paths."""
     import matplotlib
@@ -60,6 +68,7 @@ def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path
     for sl, name in ((ob.PURSUER_POS, "pursuer"), (ob.EVADER_POS, "evader")):
         p = obs[:, sl] / 1000.0
         ax.plot(p[:, 0], p[:, 1], p[:, 2], label=name)
+    _flat_z(ax, np.vstack([obs[:, ob.PURSUER_POS], obs[:, ob.EVADER_POS]]) / 1000.0)
     ax.set_xlabel("x [km]")
     ax.set_ylabel("y [km]")
     ax.set_zlabel("z [km]")
@@ -68,6 +77,7 @@ def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
     ax2.plot(-rel[:, 0], -rel[:, 1], -rel[:, 2], color="tab:blue", label="pursuer")
     ax2.scatter([0], [0], [0], color="tab:orange", label="evader")
+    _flat_z(ax2, np.vstack([-rel, np.zeros((1, 3))]))
     ax2.set_xlabel("x [m]")
     ax2.set_ylabel("y [m]")
     ax2.set_zlabel("z [m]")
