@@ -130,7 +130,8 @@ def _ntw_flat(r: NDArray, v: NDArray, out: NDArray):
             out[i, k // 3, k % 3] = a[k]
 
 
-def _flat3(*arrays: ArrayLike) -> tuple[tuple[int, ...], list[NDArray]]:
+def flat3(*arrays: ArrayLike) -> tuple[tuple[int, ...], list[NDArray]]:
+    """Broadcast 3-vectors (or batches of them) together: the leading shape and (n, 3) copies."""
     arrs = [np.asarray(a, dtype=np.float64) for a in arrays]
     for a in arrs:
         if a.shape[-1:] != (3,):
@@ -145,7 +146,7 @@ def body_axes(r_p: ArrayLike, v_p: ArrayLike, r_e: ArrayLike) -> NDArray[np.floa
     ``r_p``, ``v_p`` are the pursuer's position and velocity, ``r_e`` the evader's position (the SAS
     target). See the module docstring for the roll convention and the degenerate cases.
     """
-    lead, (rp, vp, re) = _flat3(r_p, v_p, r_e)
+    lead, (rp, vp, re) = flat3(r_p, v_p, r_e)
     out = np.empty((rp.shape[0], 3, 3))
     _body_axes_flat(rp, vp, re, out)
     return out.reshape(lead + (3, 3))
@@ -153,7 +154,7 @@ def body_axes(r_p: ArrayLike, v_p: ArrayLike, r_e: ArrayLike) -> NDArray[np.floa
 
 def ntw_axes(r: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:
     """NTW axes of the orbit (r, v): a ``(..., 3, 3)`` array with rows N, T, W (inertial)."""
-    lead, (rr, vv) = _flat3(r, v)
+    lead, (rr, vv) = flat3(r, v)
     out = np.empty((rr.shape[0], 3, 3))
     _ntw_flat(rr, vv, out)
     return out.reshape(lead + (3, 3))

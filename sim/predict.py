@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from sim import observation as O
 from sim._jit import njit
 from sim.constants import MU_KERBIN
+from sim.frames import flat3
 from sim.kepler import kepler_scalar
 
 __all__ = ["ClosestApproach", "RelativeState", "closest_approach", "relative_state"]
@@ -144,15 +145,6 @@ def _closest_kernel(s: NDArray, horizon: float, mu: float, out_t: NDArray, out_y
         out_t[i] = best_t
 
 
-def _as_batch(*vectors: ArrayLike) -> tuple[tuple[int, ...], list[NDArray]]:
-    arrs = [np.asarray(v, dtype=np.float64) for v in vectors]
-    for a in arrs:
-        if a.shape[-1:] != (3,):
-            raise ValueError(f"positions and velocities must have a last axis of length 3, got shape {a.shape}")
-    lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
-    return lead, [np.broadcast_to(a, lead + (3,)).reshape(-1, 3) for a in arrs]
-
-
 def closest_approach(
     r_p: ArrayLike, v_p: ArrayLike, r_e: ArrayLike, v_e: ArrayLike, horizon: float = 300.0, mu: float = MU_KERBIN
 ) -> ClosestApproach:
@@ -165,7 +157,7 @@ def closest_approach(
     horizon = float(horizon)
     if not math.isfinite(horizon) or horizon <= 0.0:
         raise ValueError(f"horizon must be a finite number of seconds > 0, got {horizon}")
-    lead, (rp, vp, re, ve) = _as_batch(r_p, v_p, r_e, v_e)
+    lead, (rp, vp, re, ve) = flat3(r_p, v_p, r_e, v_e)
     s = np.ascontiguousarray(np.concatenate([rp, vp, re, ve], axis=1))
     if not np.all(np.isfinite(s)):
         raise ValueError("closest_approach needs finite positions and velocities")
