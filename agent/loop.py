@@ -2,8 +2,9 @@
 
 Timeline of one decision started at mission time t0 (the KSPDG agent's, made explicit):
 1. the operator decides from the observation at t0;
-2. its latency passes in the world (`latency`: "measured" wall time, a fixed figure in ms, or
-   "none") while the *previous* command is still held, as the paper's agent held it;
+2. its latency passes in the world (`latency`: "measured" wall time, a fixed figure in ms,
+   "calibrated" from a cost model and the decision's token counts, or "none") while the
+   *previous* command is still held, as the paper's agent held it;
 3. the new command is held from its arrival until the next decision's answer arrives, but fires
    for at most `burn` seconds (None: no limit); a failed reply coasts or holds (`on_failure`);
 4. the next decision starts at t0 + `interval`, or at once if the answer came later than that.
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.latency import CostModel, error_stats
 from agent.operator import COAST, Command, Operator, OperatorDecision
 from agent.results import EpisodeResult, summarise
 from agent.transcript import TranscriptWriter
@@ -25,19 +27,39 @@ from agent.transcript import TranscriptWriter
 MAX_STEP = 10.0  # KSPDG's longest burn per step
 
 
-def parse_latency(latency: str | float | None) -> Callable[[OperatorDecision], float]:
-    """`measured` | FIXED_MS | `none` -> seconds to charge per decision; bad values say what is allowed."""
-    if latency is None or (isinstance(latency, str) and latency.strip().lower() == "none"):
-        return lambda d: 0.0
-    if isinstance(latency, str) and latency.strip().lower() == "measured":
-        return lambda d: float(d.latency_s)
+LATENCY_MODES = ("measured", "calibrated", "none")
+
+
+def check_latency(latency: str | float | None) -> str | float | None:
+    """`measured` | `calibrated` | `none` | FIXED_MS, normalised; anything else says what is allowed."""
+    if latency is None:
+        return None
+    if isinstance(latency, str) and latency.strip().lower() in LATENCY_MODES:
+        return latency.strip().lower()
     try:
         ms = float(latency)
     except (TypeError, ValueError):
-        raise ValueError(f"latency {latency!r} is not valid; use 'measured', 'none' or milliseconds, e.g. 500") from None
+        raise ValueError(f"latency {latency!r} is not valid; use 'measured', 'calibrated', 'none' "
+                         "or milliseconds, e.g. 500") from None
     if not math.isfinite(ms) or ms < 0:
         raise ValueError(f"latency {latency!r} must be a finite number of milliseconds >= 0")
-    return lambda d: ms / 1000.0
+    return ms
+
+
+def parse_latency(latency: str | float | None, cost_model: CostModel | None = None,
+                  seed: int | None = None) -> Callable[[OperatorDecision], float]:
+    """The charge function: decision -> seconds of mission time; `calibrated` needs a cost model."""
+    mode = check_latency(latency)
+    if mode is None or mode == "none":
+        return lambda d: 0.0
+    if mode == "measured":
+        return lambda d: float(d.latency_s)
+    if mode == "calibrated":
+        if cost_model is None:
+            raise ValueError("latency 'calibrated' needs a cost model: pass cost_model= (agent.latency.load(FILE)), "
+                             "or use 'measured'")
+        return cost_model.charger(seed)
+    return lambda d: mode / 1000.0
 
 
 class _Flight:
@@ -74,11 +96,13 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
                 burn: float | None = None, latency: str | float | None = "measured",
                 on_failure: str = "coast", transcript: str | TranscriptWriter | None = None,
                 on_update: Callable[[dict[str, Any]], None] | None = None,
-                scenario: str | None = None) -> EpisodeResult:
+                scenario: str | None = None, cost_model: CostModel | None = None) -> EpisodeResult:
     """Fly one episode to its end (capture or timeout) and return its metrics.
 
     Nothing a backend returns ends the episode early: a failed reply is a coast (or hold) and a
     counted failure. The transcript, if given, gets every decision the moment it is made.
+    `cost_model` charges `latency="calibrated"` (seeded by `seed`); given with another latency
+    mode it only predicts, so the result says how well it matched the measured latency.
     """
     if not (isinstance(interval, (int, float)) and math.isfinite(interval) and interval > 0):
         raise ValueError(f"interval {interval!r} must be a positive number of seconds")
@@ -86,7 +110,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
         raise ValueError(f"burn {burn!r} must be a positive number of seconds, or None for no limit")
     if on_failure not in ("coast", "hold"):
         raise ValueError(f"on_failure {on_failure!r} is not valid; use 'coast' or 'hold'")
-    charge = parse_latency(latency)
+    charge = parse_latency(latency, cost_model, seed)
     scenario = scenario or _scenario_name(env)
     writer = TranscriptWriter(transcript) if isinstance(transcript, (str, bytes)) or hasattr(transcript, "__fspath__") else transcript
 
@@ -95,6 +119,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
     operator.reset()
     decisions: list[OperatorDecision] = []
     charged: list[float] = []
+    predicted: list[float | None] = []
     state: dict[str, float | None] = {"latency": None}  # the last decision's, for the live line
 
     def on_step(o: np.ndarray, command: Command) -> None:
@@ -116,11 +141,13 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
             t0 = float(flight.obs[0])
             decision = operator.decide(np.array(flight.obs, copy=True))
             cost = charge(decision)
+            guess = cost_model.predict(decision) if cost_model is not None and decision.source == "model" else None
             decisions.append(decision)
             charged.append(cost)
+            predicted.append(guess)
             state["latency"] = decision.latency_s
             if writer:
-                writer.write(_decision_record(len(decisions), t0, flight.obs, decision, cost))
+                writer.write(_decision_record(len(decisions), t0, flight.obs, decision, cost, guess))
             flight.advance(cost)  # the world moves on while the model thinks
             if flight.done:
                 break
@@ -136,7 +163,8 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
             mission_time=float(flight.obs[0]), captured=flight.terminated, decisions=decisions,
             charged=charged, wall_time=time.perf_counter() - wall_start,
             extra={"interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure,
-                   "complete": flight.done})
+                   "complete": flight.done},
+            latency_fit=_fit(decisions, predicted) if cost_model is not None else None)
         if writer:
             writer.write({"type": "result", **result.to_dict()})
             if writer is not transcript:
@@ -151,11 +179,23 @@ def _scenario_name(env: Any) -> str:
     return str(getattr(sc, "name", sc) or getattr(getattr(env, "spec", None), "id", "unknown"))
 
 
-def _decision_record(index: int, t0: float, obs: np.ndarray, d: OperatorDecision, charged: float) -> dict[str, Any]:
+def _fit(decisions: list[OperatorDecision], predicted: list[float | None]) -> dict[str, Any]:
+    """How the cost model's predictions matched the measured latency (wall, and thread CPU time)."""
+    pairs = [(d, p) for d, p in zip(decisions, predicted) if p is not None]
+    out: dict[str, Any] = {"wall": error_stats([d.latency_s for d, _ in pairs], [p for _, p in pairs])}
+    cpu = [(d.cpu_s, p) for d, p in pairs if d.cpu_s is not None]
+    if cpu:
+        out["thread_cpu"] = error_stats([c for c, _ in cpu], [p for _, p in cpu])
+    return out
+
+
+def _decision_record(index: int, t0: float, obs: np.ndarray, d: OperatorDecision, charged: float,
+                     predicted: float | None = None) -> dict[str, Any]:
     return {
         "type": "decision", "index": index, "t": t0, "observation": obs, "source": d.source,
         "messages": d.new_messages, "text": d.text, "action": d.action,
         "command": None if d.command is None else {"throttle": list(d.command.throttle), "ref_frame": d.command.ref_frame},
-        "error": d.error, "latency_s": d.latency_s, "charged_s": charged,
+        "error": d.error, "latency_s": d.latency_s, "charged_s": charged, "predicted_s": predicted,
         "prompt_tokens": d.prompt_tokens, "cached_tokens": d.cached_tokens, "completion_tokens": d.completion_tokens,
+        "forced_tokens": d.forced_tokens, "cpu_s": d.cpu_s,
     }

@@ -51,6 +51,8 @@ class OperatorDecision:
     prompt_tokens: int = 0
     cached_tokens: int = 0
     completion_tokens: int = 0
+    forced_tokens: int = 0  # of completion_tokens, those the grammar forced (appended without sampling)
+    cpu_s: float | None = None  # CPU time of the deciding thread (a 1-thread model's latency, free of other load)
 
 
 class Operator(Protocol):
@@ -115,7 +117,14 @@ class LLMOperator:
         self.reset()
 
     def reset(self) -> None:
-        """A fresh conversation for a new episode."""
+        """A fresh conversation and a cold cache for a new episode.
+
+        The cache goes too, so an episode's token counts (and so its calibrated latency) never
+        depend on which episode the same process flew before it.
+        """
+        reset_cache = getattr(self.backend, "reset_cache", None)
+        if callable(reset_cache):
+            reset_cache()
         free = getattr(self.backend, "mode", "constrained") == "free"
         system = self.strategy.system_prompt(self.format.instructions if free else None)
         self.conversation = Conversation(system, self.backend.count_tokens, budget=self.context_budget,
@@ -147,13 +156,16 @@ class LLMOperator:
         if manual is not None:
             return self._manual(features, manual, user)
 
+        cpu_start = time.thread_time()
         decision = self.backend.decide(self.conversation.messages(), self.format, max_tokens=self.max_tokens,
                                        temperature=self.temperature, seed=self.seed)
+        cpu_s = time.thread_time() - cpu_start
         self.conversation.add("assistant", decision.text, pinned=pin)
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]
         common = dict(source="model", latency_s=decision.latency_s, text=decision.text, new_messages=new,
                       prompt_tokens=decision.prompt_tokens, cached_tokens=decision.cached_tokens,
-                      completion_tokens=decision.completion_tokens)
+                      completion_tokens=decision.completion_tokens, forced_tokens=decision.forced_tokens,
+                      cpu_s=cpu_s)
         if decision.action is None:
             self._pending_correction = CORRECTION.format(function=self.format.name)
             return OperatorDecision(command=None, error=decision.error or "no valid action in the reply", **common)

@@ -44,6 +44,8 @@ class EpisodeResult:
     completion_tokens: int
     wall_time: float
     info: dict[str, Any] = field(default_factory=dict)
+    forced_tokens: int = 0
+    latency_fit: dict[str, Any] | None = None  # predicted vs measured latency, when a cost model was given
 
     @property
     def failure_rate(self) -> float:
@@ -65,7 +67,7 @@ def failure_kind(error: str) -> str:
 
 def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str, Any], mission_time: float,
               captured: bool, decisions: list[Any], charged: list[float], wall_time: float,
-              extra: dict[str, Any] | None = None) -> EpisodeResult:
+              extra: dict[str, Any] | None = None, latency_fit: dict[str, Any] | None = None) -> EpisodeResult:
     """Build the result from the final env info and the operator's decisions."""
     asked = [d for d in decisions if d.source != "fewshot"]  # hand-written replies cost no thinking
     lat = np.array([d.latency_s for d in asked] or [0.0])
@@ -84,4 +86,5 @@ def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str,
         cached_tokens=sum(d.cached_tokens for d in decisions),
         completion_tokens=sum(d.completion_tokens for d in decisions),
         wall_time=float(wall_time), info=dict(extra or {}),
+        forced_tokens=sum(getattr(d, "forced_tokens", 0) for d in decisions), latency_fit=latency_fit,
     )

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agent.compare import environment
+from agent.compare import calibration, environment
 from agent.compare.store import ResultStore
 from agent.compare.study import Job, Study
 
@@ -66,6 +66,14 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     running: list[_Running] = []
     limit = workers or default_workers(study)
     threads = str(study.profile.resolved_threads())
+    costs = calibration.StudyCostModels(study, out)
+    for job, path in costs.missing(pending):  # one at a time, before any episode: a quiet machine
+        if on_progress:
+            on_progress(finished, total, {"key": path.name, "status": "calibrating (once)"})
+        proc = ctx.Process(target=calibration.calibrate_job, args=(job, str(path), study.calibration_workload), daemon=True)
+        proc.start()
+        proc.join()
+        costs.failed(path, proc.exitcode)
 
     def accept(record: dict[str, Any]) -> None:
         nonlocal finished
@@ -83,7 +91,7 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     try:
         while todo or running:
             while todo and len(running) < limit:
-                batch = [j.to_dict() for j in todo.pop(0)]
+                batch = [costs.attach(j.to_dict()) for j in todo.pop(0)]
                 saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "MALLOC_ARENA_MAX")}
                 os.environ.update(OMP_NUM_THREADS=threads, OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads, MALLOC_ARENA_MAX="2")
                 try:

@@ -12,6 +12,8 @@ its results file already holds and a report can group rows without guessing.
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
     [env]                          # simulator options, e.g. episode_timeout = 240
     [run]                          # interval, burn, mode, on_failure, max_tokens
+    [calibration]                  # latency = "calibrated": where cost models are kept, which workload
+    dir = "../results/calibration" # relative to this file (default: <results folder>/calibration)
 """
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
 RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature"}
 TOP_KEYS = {"name", "description", "models", "strategies", "baselines", "scenarios", "seeds", "profile",
-            "profiles", "env", "run"}
+            "profiles", "env", "run", "calibration"}
+CALIBRATION_KEYS = {"dir", "workload"}
 
 
 class StudyError(ValueError):
@@ -94,6 +97,12 @@ class Study:
     jobs: list[Job]
     profile: Profile
     description: str = ""
+    calibration_dir: str | None = None  # None: <results folder>/calibration
+    calibration_workload: str = "standard"
+
+    @property
+    def calibrated(self) -> bool:
+        return self.profile.latency == "calibrated"
 
     def groups(self) -> dict[tuple[str, str, str], list[Job]]:
         out: dict[tuple[str, str, str], list[Job]] = {}
@@ -114,13 +123,14 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
     _require(isinstance(merged["threads"], int) and merged["threads"] >= 0, where, f"profile {name!r}: threads must be an integer >= 0 (0 = all cores)")
     _require(isinstance(merged["memory_gib"], (int, float)) and merged["memory_gib"] >= 0, where, f"profile {name!r}: memory_gib must be a number >= 0 (0 = no cap)")
     _require(isinstance(merged["n_ctx"], int) and merged["n_ctx"] >= 256, where, f"profile {name!r}: n_ctx must be an integer >= 256")
-    from agent.loop import parse_latency
+    from agent.loop import check_latency
 
     try:
-        parse_latency(merged["latency"])
+        latency = check_latency(merged["latency"])
     except ValueError as exc:
         raise StudyError(f"{where}: profile {name!r}: {exc}") from None
-    return Profile(name, int(merged["threads"]), float(merged["memory_gib"]), int(merged["n_ctx"]), str(merged["latency"]))
+    latency = merged["latency"] if isinstance(latency, float) else latency
+    return Profile(name, int(merged["threads"]), float(merged["memory_gib"]), int(merged["n_ctx"]), str(latency))
 
 
 def build(data: dict[str, Any], where: str = "<study>") -> Study:
@@ -160,6 +170,18 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     _require(isinstance(run, dict) and not (set(run) - RUN_KEYS), where, f"[run] allows only {', '.join(sorted(RUN_KEYS))}")
     env = data.get("env", {})
     _require(isinstance(env, dict), where, "[env] must be a table of simulator options")
+    calibration = data.get("calibration", {})
+    _require(isinstance(calibration, dict) and not (set(calibration) - CALIBRATION_KEYS), where,
+             f"[calibration] allows only {', '.join(sorted(CALIBRATION_KEYS))}")
+    from agent.compare.calibration import WORKLOADS
+
+    workload = calibration.get("workload", "standard")
+    _require(workload in WORKLOADS, where, f"[calibration] workload {workload!r} is unknown; choose from {', '.join(WORKLOADS)}")
+    cal_dir = calibration.get("dir")
+    if cal_dir is not None:
+        _require(isinstance(cal_dir, str) and cal_dir, where, "[calibration] dir must be a folder path")
+        base = Path(where).parent if Path(where).suffix == ".toml" else Path.cwd()
+        cal_dir = str((base / Path(cal_dir).expanduser()).resolve())
 
     models = []
     for m in data.get("models", []):
@@ -184,7 +206,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         for sc in scenarios:
             for seed in seeds:
                 jobs.append(Job(sc, seed, "-", profile, policy=b, run=run, env=env))
-    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")))
+    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")),
+                 calibration_dir=cal_dir, calibration_workload=workload)
 
 
 def load(path: str | Path) -> Study:

@@ -92,7 +92,10 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
     """Fly `jobs` (same model, same profile) and put one record per episode on `queue`."""
     gib = float(jobs[0]["profile"]["memory_gib"])
     capped = gib > 0
-    base = {"worker_pid": os.getpid()}
+    base: dict[str, Any] = {"worker_pid": os.getpid()}
+    # latency = "calibrated": the runner hands the stored cost model over inside the jobs
+    cost_data = [job.pop("cost_model", None) for job in jobs][0]
+    cost_error = [job.pop("cost_model_error", None) for job in jobs][0]
 
     def send(job: dict[str, Any], status: str, **fields: Any) -> None:
         queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
@@ -122,6 +125,16 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         for job in jobs:
             send(job, status, error=error)
         return
+    cost_model = None
+    if jobs[0]["profile"]["latency"] == "calibrated" and jobs[0].get("model"):
+        if cost_data is None:
+            for job in jobs:
+                send(job, "error", error=f"no cost model for latency 'calibrated': {cost_error or 'none was given'}")
+            return
+        from agent.latency import CostModel
+
+        cost_model = CostModel.from_dict(cost_data)
+        base["cost_model"] = {"file": cost_data.get("file"), "digest": cost_model.digest()}
 
     for i, job in enumerate(jobs):
         if os.getppid() != parent_pid:  # the study was killed: stop, do not orphan work
@@ -132,10 +145,13 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         try:
             env = sim.make(job["scenario"], **job["env"])
             run = job["run"]
+            latency = job["profile"]["latency"]
+            if latency == "calibrated" and cost_model is None:  # a baseline: its decisions cost no model time
+                latency = "none"
             result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
-                                 burn=run.get("burn"), latency=job["profile"]["latency"],
+                                 burn=run.get("burn"), latency=latency,
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
-                                 scenario=job["scenario"])
+                                 scenario=job["scenario"], cost_model=cost_model)
         except BaseException as exc:  # noqa: BLE001
             oom = looks_like_oom(exc, capped)
             send(job, "out_of_memory" if oom else "error", error=f"{type(exc).__name__}: {exc}"[:500],
