@@ -35,7 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--mode", choices=["constrained", "free"], default="constrained", help="grammar-constrained replies or free text + tolerant parser")
     run.add_argument("--episodes", type=int, default=1)
     run.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed+i")
-    run.add_argument("--latency", default="measured", help="measured | FIXED_MS | none: mission time charged per decision")
+    run.add_argument("--latency", default="measured",
+                     help="measured | calibrated | FIXED_MS | none: mission time charged per decision")
+    run.add_argument("--cost-model", metavar="FILE",
+                     help="cost model JSON for --latency calibrated (default: the user cache, calibrated once if missing); "
+                          "with another --latency it only predicts, and the results say how well")
     run.add_argument("--interval", type=float, default=5.0, help="seconds between decisions (default %(default)s)")
     run.add_argument("--burn", type=float, default=None, help="longest a command fires, seconds (default: until the next)")
     run.add_argument("--on-failure", choices=["coast", "hold"], default="coast")
@@ -126,7 +130,7 @@ def _is_user_error(exc: Exception) -> bool:
 def _run(args: argparse.Namespace) -> int:
     import sim
     from agent.live import console, results_table, status_line
-    from agent.loop import parse_latency, run_episode
+    from agent.loop import check_latency, run_episode
     from agent.plots import plot_run, steps_array
     from agent import transcript as tr
 
@@ -134,7 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
         raise UsageError("give --policy or --model, not both")
-    parse_latency(args.latency)
+    latency = check_latency(args.latency)
     env_options = {"episode_timeout": args.timeout} if args.timeout else {}
     env = sim.make(args.scenario, **env_options)
     operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
@@ -144,31 +148,58 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     con = console()
+    cost_model = None
+    if args.policy and latency == "calibrated":
+        con.print("a baseline asks no model: under --latency calibrated its decisions cost no mission time")
+        latency = "none"
+    elif latency == "calibrated" or args.cost_model:
+        from agent.compare.calibration import for_backend
+
+        def announce(path: Path) -> None:
+            con.print(f"[yellow]no cost model yet for {operator.backend.model_name} with "
+                      f"{operator.backend.threads} thread(s) on this machine: calibrating once (a few minutes; "
+                      f"keep the machine quiet), saved to {path}[/]", soft_wrap=True)
+
+        cost_model = for_backend(operator.backend, path=args.cost_model, on_calibrate=announce)
+        con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
     for i in range(args.episodes):
         seed = args.seed + i
         folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
         transcript = folder / "transcript.jsonl"
-        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {args.latency} -> {folder}")
+        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {latency} -> {folder}")
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
-                                 latency=args.latency, on_failure=args.on_failure, transcript=transcript,
-                                 scenario=args.scenario)
+                                 latency=latency, on_failure=args.on_failure, transcript=transcript,
+                                 scenario=args.scenario, cost_model=cost_model)
         else:
             from rich.live import Live
 
             with Live(console=con, refresh_per_second=8, transient=False) as live:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
-                                     latency=args.latency, on_failure=args.on_failure, transcript=transcript,
-                                     scenario=args.scenario, on_update=lambda u: live.update(status_line(u)))
+                                     latency=latency, on_failure=args.on_failure, transcript=transcript,
+                                     scenario=args.scenario, on_update=lambda u: live.update(status_line(u)),
+                                     cost_model=cost_model)
         (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
         with open(out / "results.jsonl", "a") as f:
             f.write(tr.to_json_line(result.to_dict()))
         plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
         results.append(result)
+        if result.latency_fit:
+            con.print("cost model vs measured latency: " + _fit_line(result.latency_fit))
     con.print(results_table(results, title=f"{operator.name} on {args.scenario}"))
     con.print(f"results, transcripts and plots in {out}")
     return 0
+
+
+def _fit_line(fit: dict[str, Any]) -> str:
+    parts = []
+    for clock, label in (("wall", "wall"), ("thread_cpu", "thread CPU")):
+        e = fit.get(clock) or {}
+        if e.get("n"):
+            parts.append(f"{label}: median error {e['median_abs_error_ms']:.0f} ms ({e['median_rel_error']:.0%}), "
+                         f"worst {e['worst_abs_error_ms']:.0f} ms ({e['worst_rel_error']:.0%})")
+    return "; ".join(parts) or "no model decisions"
 
 
 def _fresh_folder(base: Path) -> Path:

@@ -138,3 +138,37 @@ def test_a_memory_cap_too_small_for_the_model_is_an_out_of_memory_row_and_the_st
     assert all("does not fit in 0.8 GiB" in r["error"] for r in model), [r["error"] for r in model]
     report = write_report(tmp_path).read_text()
     assert "out of memory" in report
+
+
+WALL_CLOCK = {"latency_mean", "latency_p50", "latency_p95", "latency_max", "wall_time", "latency_fit"}
+
+
+@pytest.mark.slow
+def test_a_calibrated_study_calibrates_once_and_reruns_to_the_last_digit(tmp_path):
+    data = {"name": "cal", "models": ["smollm2-135m"], "strategies": ["compact+fewshot"], "scenarios": ["pe1_e1_i3"],
+            "seeds": 2, "profiles": {"cal": {"threads": 1, "memory_gib": 2.0, "n_ctx": 2048, "latency": "calibrated"}},
+            "profile": "cal", "env": {"episode_timeout": 30.0},
+            "calibration": {"dir": str(tmp_path / "costs"), "workload": "quick"}}
+    study = build(data, "cal.toml")
+    first = run_study(study, tmp_path / "first", workers=1).records()
+    cost_file = tmp_path / "costs" / "smollm2-135m@cal.json"
+    stored = json.loads(cost_file.read_text())
+    assert stored["profile"]["threads"] == 1 and stored["clock"] == "thread_cpu"
+    assert len(stored["samples"]) >= 8 and stored["machine"]["cpu"] and len(stored["meta"]["load_average_before"]) == 3
+    assert all(v >= 0 for v in stored["coefficients_ms"].values()) and stored["coefficients_ms"]["new_prompt_tokens"] > 0
+    before = (cost_file.read_bytes(), cost_file.stat().st_mtime_ns)
+
+    second = run_study(study, tmp_path / "second", workers=1).records()
+    assert (cost_file.read_bytes(), cost_file.stat().st_mtime_ns) == before  # reused, never re-measured
+    assert set(first) == set(second) and all(r["status"] == "ok" for r in first.values())
+    for key, rec in first.items():
+        a, b = rec["result"], second[key]["result"]
+        assert {k: v for k, v in a.items() if k not in WALL_CLOCK} == {k: v for k, v in b.items() if k not in WALL_CLOCK}
+        assert rec["series"] == second[key]["series"]
+        assert rec["cost_model"]["digest"] == second[key]["cost_model"]["digest"]
+    seed0, seed1 = (first[f"smollm2-135m@default|compact+fewshot|cal|pe1_e1_i3|{s}"]["result"] for s in (0, 1))
+    assert seed0["charged_latency_total"] != seed1["charged_latency_total"]  # the seeds' jitter differs
+
+    report = write_report(tmp_path / "first").read_text()
+    assert "## Latency cost models" in report and "file not found" not in report
+    assert "## Is the difference significant?" not in report  # no baseline, no second model: nothing to compare

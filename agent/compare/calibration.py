@@ -27,7 +27,8 @@ from typing import Any, Iterator
 
 from agent.latency import CostModel, fit, load
 
-__all__ = ["Leg", "WORKLOADS", "calibrate", "calibrate_job", "file_name", "load_for", "StudyCostModels"]
+__all__ = ["Leg", "WORKLOADS", "calibrate", "calibrate_job", "file_name", "load_for", "for_backend", "user_cache",
+           "StudyCostModels"]
 
 
 @dataclass(frozen=True)
@@ -74,15 +75,16 @@ def _profile_facts(profile: dict[str, Any]) -> dict[str, Any]:
 def load_for(job: dict[str, Any], directory: str | Path) -> CostModel:
     """The stored cost model of the job's model and profile; a mismatch names the file and the fix."""
     path = Path(directory) / file_name(job)
-    cm = load(path)
-    want = _profile_facts(job["profile"])
-    have = cm.profile
+    return _checked(load(path), path, job["model"], _profile_facts(job["profile"]))
+
+
+def _checked(cm: CostModel, path: Path, model: str, facts: dict[str, Any]) -> CostModel:
     for key in ("threads", "n_ctx"):
-        if have.get(key) != want[key]:
-            raise ValueError(f"{path} was calibrated with {key}={have.get(key)}, this profile has {want[key]}; "
-                             "delete the file to recalibrate, or fix the profile")
-    if cm.model != job["model"]:
-        raise ValueError(f"{path} is the cost model of {cm.model!r}, not {job['model']!r}; delete it to recalibrate")
+        if cm.profile.get(key) != facts[key]:
+            raise ValueError(f"{path} was calibrated with {key}={cm.profile.get(key)}, this run has {facts[key]}; "
+                             "delete the file to recalibrate, or use the threads and context it was measured with")
+    if cm.model != model:
+        raise ValueError(f"{path} is the cost model of {cm.model!r}, not {model!r}; delete it to recalibrate")
     return cm
 
 
@@ -179,7 +181,7 @@ class StudyCostModels:
     """The study's stored cost models (latency = "calibrated"), handed to workers inside the jobs."""
 
     def __init__(self, study: Any, out: Path) -> None:
-        self.on = study.calibrated
+        self.on, self.out = study.calibrated, out
         self.dir = Path(study.calibration_dir) if study.calibration_dir else out / "calibration"
         self.errors: dict[str, str] = {}
 
@@ -210,10 +212,34 @@ class StudyCostModels:
             return job
         try:
             job["cost_model"] = load_for(job, self.dir).to_dict(samples=False)
-            job["cost_model"]["file"] = file_name(job)
+            job["cost_model"].update(file=file_name(job), dir=os.path.relpath(self.dir, self.out))
         except ValueError as exc:
             job["cost_model_error"] = self.errors.get(file_name(job), str(exc))
         return job
 
 
+def user_cache() -> Path:
+    """Where `agent run --latency calibrated` keeps cost models: $LSO_CALIBRATION_CACHE or ~/.cache/..."""
+    env = os.environ.get("LSO_CALIBRATION_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "llm-spacecraft-operator" / "calibration"
 
+
+def for_backend(backend: Any, *, path: str | Path | None = None, workload: str = "standard",
+                on_calibrate: Callable[[Path], None] | None = None) -> CostModel:
+    """The cost model of a loaded backend: from `path`, else the user cache, calibrating once if absent.
+
+    A file for another model, thread count or context length is refused (the message names it).
+    """
+    model = getattr(backend, "model_name", None) or "model"
+    facts = {"name": "run", "threads": int(getattr(backend, "threads", 0) or 0) or (os.cpu_count() or 1),
+             "n_ctx": int(backend.context_length), "memory_gib": 0.0}
+    if path is not None:
+        p = Path(path)
+    else:
+        engine = getattr(backend, "name", "engine")
+        p = user_cache() / f"{model}@{engine}-{facts['threads']}t-{facts['n_ctx']}ctx.json".replace("/", "_")
+        if not p.exists():
+            if on_calibrate:
+                on_calibrate(p)
+            calibrate(backend, model=model, profile=facts, workload=workload).save(p)
+    return _checked(load(p), p, model, facts)

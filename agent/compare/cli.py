@@ -18,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
     p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
     p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
+    p.add_argument("--metric", default="closest_approach", choices=["closest_approach", "closest_approach_continuous"],
+                   help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
 
 
 def _study(args: argparse.Namespace) -> Any:
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from agent.compare.runner import run_study
 
     if args.report:
-        path = write_report(args.report)
+        path = write_report(args.report, metric=args.metric)
         print(f"report: {path}")
         return 0
     study = _study(args)
@@ -75,6 +77,6 @@ def run(args: argparse.Namespace) -> int:
             progress.update(task, completed=done, total=total, last=last)
 
         run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress)
-    path = write_report(out, title=study.name)
+    path = write_report(out, title=study.name, metric=args.metric)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
     return 0

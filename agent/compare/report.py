@@ -21,23 +21,52 @@ from agent.compare.store import ResultStore
 
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
-    ("best", "best [m]"), ("avg", "avg [m]"), ("std", "std [m]"), ("speed", "speed at CA [m/s]"),
+    ("best", "best [m]"), ("avg", "avg [m]"), ("ci", "avg 95% CI [m]"), ("std", "std [m]"),
+    ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
     ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
+    ("charged", "charged/dec [ms]"),
     ("prompt_tokens", "prompt tok/dec"), ("completion_tokens", "completion tok/dec"),
     ("tokens_per_s", "tok/s"), ("peak_mb", "peak mem [MB]"), ("size_mb", "file [MB]"), ("params", "params"),
 ]
 
 
+METRIC = "closest_approach"
+METRICS = ("closest_approach", "closest_approach_continuous")
+
+
+def metric_value(result: dict[str, Any], metric: str = METRIC) -> float:
+    """The result's closest approach under `metric`. Records made before the simulator reported
+    KSPDG's sampled figure have only `closest_approach`, which was the continuous minimum."""
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}; choose from {', '.join(METRICS)}")
+    if metric == "closest_approach_continuous" and metric not in result:
+        return float(result["closest_approach"])
+    return float(result[metric])
+
+
+def metric_label(records: list[dict[str, Any]], metric: str = METRIC) -> str:
+    """What the CA column means for these records, in words for the report."""
+    sampled = any("closest_approach_continuous" in (r.get("result") or {}) for r in records)
+    if metric == "closest_approach_continuous" or not sampled:
+        return "the minimum over the continuous trajectory (`closest_approach_continuous`)"
+    return "KSPDG's sampled figure (`closest_approach`: distances at the end of each step, as KSPDG's get_info takes them)"
+
+
 def _fmt(v: Any, key: str) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
+    if key == "ci":
+        return f"{v[0]:.1f}-{v[1]:.1f}"
+    if key == "captured":
+        k, n, lo, hi = v
+        return f"{k}/{n} ({lo:.0%}-{hi:.0%})"
     if key == "failure_rate":
         return f"{v:.1%}"
     if key == "params":
         return f"{v / 1e6:.0f}M" if isinstance(v, (int, float)) and v else "-"
     if isinstance(v, float):
-        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "peak_mb", "size_mb") else f"{v:.2f}"
+        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "charged", "peak_mb", "size_mb") else f"{v:.2f}"
     return str(v)
 
 
@@ -69,8 +98,10 @@ def _meta(rec: dict[str, Any]) -> dict[str, Any]:
     return {"size_mb": entry.size / 1e6 if entry.size else None, "params": parameter_count(entry.parameters)}
 
 
-def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, list[dict[str, Any]]]:
     """Rows per scenario: one per (model or baseline, strategy), over its episodes."""
+    from agent.compare.stats import mean_interval, wilson_interval
+
     groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for rec in records:
         job = rec["job"]
@@ -83,14 +114,20 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                                "error": None if ok else recs[-1].get("error")}
         row.update(_meta(ok[0] if ok else recs[-1]))
         if ok:
+            ok = sorted(ok, key=lambda r: r["job"]["seed"])
             res = [r["result"] for r in ok]
-            ca = np.array([r["closest_approach"] for r in res])
+            ca = np.array([metric_value(r, metric) for r in res])
+            captures = sum(bool(r["captured"]) for r in res)
+            _, ci_low, ci_high = mean_interval(ca)
             decisions = sum(r["decisions"] for r in res)
             asked = sum(r["decisions"] - r["fewshot_decisions"] for r in res)
             latency_total = sum(r["latency_mean"] * (r["decisions"] - r["fewshot_decisions"]) for r in res)
             new_tokens = sum(r["prompt_tokens"] - r["cached_tokens"] + r["completion_tokens"] for r in res)
             row.update(
                 best=float(ca.min()), avg=float(ca.mean()), std=float(ca.std(ddof=1)) if len(ca) > 1 else 0.0,
+                ci=(ci_low, ci_high), captured=(captures, len(res), *wilson_interval(captures, len(res))[1:]),
+                values=[float(x) for x in ca], seeds=[r["job"]["seed"] for r in ok],
+                charged=sum(r["charged_latency_total"] for r in res) / max(asked, 1) * 1000,
                 speed=float(np.mean([r["closest_approach_speed"] for r in res])),
                 fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
                 score=float(np.mean([r["weighted_score"] for r in res])),
@@ -158,7 +195,159 @@ def _published_table(scenario: str | None) -> list[str]:
             + lines)
 
 
-def write_report(out_dir: str | Path, title: str | None = None) -> Path:
+def _cells(tables: dict[str, list[dict[str, Any]]]) -> dict[tuple[str, str], dict[str, dict[str, Any]]]:
+    """(subject, strategy) -> {scenario: row}, for the rows that flew."""
+    cells: dict[tuple[str, str], dict[str, dict[str, Any]]] = defaultdict(dict)
+    for scenario, rows in tables.items():
+        for row in rows:
+            if row["status"] == "ok":
+                cells[(row["subject"], row["strategy"])][scenario] = row
+    return dict(cells)
+
+
+def _overall(cell: dict[str, dict[str, Any]]) -> float:
+    return float(np.mean([row["avg"] for row in cell.values()]))
+
+
+def _label(key: tuple[str, str]) -> str:
+    subject, strategy = key
+    return _name(subject) if strategy == "-" else f"{_name(subject)} {strategy}"
+
+
+def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[tuple[str, str], tuple[str, str], str]]:
+    """The table's headline comparisons: each model against the best baseline (lowest average over
+    the scenarios) and against the next-larger model flying the same strategy."""
+    cells = _cells(tables)
+    baselines = [k for k in cells if k[1] == "-"]
+    models = [k for k in cells if k[1] != "-"]
+    pairs = []
+    best = min(baselines, key=lambda k: _overall(cells[k])) if baselines else None
+
+    def params(k: tuple[str, str]) -> float:
+        return next(iter(cells[k].values())).get("params") or 0.0
+
+    for m in sorted(models, key=lambda k: (params(k), k)):
+        if best:
+            pairs.append((m, best, "best baseline"))
+        larger = sorted((o for o in models if o[1] == m[1] and params(o) > params(m)), key=params)
+        if larger:
+            pairs.append((m, larger[0], "next-larger model"))
+    return pairs
+
+
+def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
+    from agent.compare.stats import compare
+
+    pairs = headline_pairs(tables)
+    if not pairs:
+        return []
+    cells = _cells(tables)
+    scenarios = list(tables)
+    head = ["comparison (a vs b)", "avg over scenarios: a - b [m] (95% CI), p"] + [s.upper() for s in scenarios]
+    lines = ["## Is the difference significant?", "",
+             "a minus b in average closest approach (positive: a ends farther away), with a bootstrap 95% "
+             "interval (seeds resampled within each scenario) and a two-sided permutation test (labels "
+             "shuffled within each scenario); **bold**: significant at the 5% level.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for a, b, why in pairs:
+        def cell(which: list[str]) -> str:
+            xa = {sc: cells[a][sc]["values"] for sc in which if sc in cells[a] and sc in cells[b]}
+            xb = {sc: cells[b][sc]["values"] for sc in which if sc in cells[a] and sc in cells[b]}
+            if not xa:
+                return "-"
+            c = compare(xa, xb)
+            text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), p={c.p_value:.3f}"
+            return f"**{text}**" if c.significant else text
+
+        lines.append("| " + " | ".join([f"{_label(a)} vs {_label(b)} ({why})", cell(scenarios)]
+                                        + [cell([sc]) for sc in scenarios]) + " |")
+    return lines + [""]
+
+
+def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
+    from agent.compare.stats import detectable_difference, seeds_needed
+
+    cells = _cells(tables)
+    sizes = (10.0, 25.0, 50.0)
+    head = ["cell", "seeds", "spread within a scenario (sd) [m]", "difference found now (80% power) [m]"] + \
+           [f"seeds for {d:g} m" for d in sizes]
+    lines = ["## How many seeds a difference needs", "",
+             "From each cell's spread over seeds (pooled over scenarios): the smallest difference of one "
+             "scenario's means that the seeds flown find 80% of the time at the 5% level (two-sample t "
+             "approximation), and the seeds per cell a difference of a given size needs. A cell with no "
+             "spread (the same episode on every seed) needs no more seeds. Averages over S scenarios "
+             "need about 1/S as many.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key in sorted(cells, key=lambda k: (k[1] == "-", _label(k))):
+        rows = cells[key].values()
+        n = min(row["episodes"] for row in rows)
+        var = [row["std"] ** 2 for row in rows if row["episodes"] > 1]
+        sd = float(np.sqrt(np.mean(var))) if var else 0.0
+        found = detectable_difference(sd, n) if sd > 0 else 0.0
+        need = [str(seeds_needed(d, sd)) if sd > 0 else "-" for d in sizes]
+        lines.append("| " + " | ".join([_label(key), str(n), f"{sd:.1f}", f"{found:.1f}"] + need) + " |")
+    return lines + [""]
+
+
+def _cost_model_section(records: list[dict[str, Any]], out: Path) -> list[str]:
+    """Each cost model's coefficients and fit: in its calibration, and over this study's episodes."""
+    from agent.latency import load
+
+    by_file: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for rec in records:
+        if rec.get("cost_model") and rec.get("status") == "ok":
+            by_file[rec["cost_model"]["file"]].append(rec)
+    if not by_file:
+        return []
+
+    def pct(e: dict[str, Any] | None) -> str:
+        if not e or not e.get("n"):
+            return "-"
+        return f"{e['median_rel_error']:.0%} / {e['worst_rel_error']:.0%} ({e['median_abs_error_ms']:.0f} / {e['worst_abs_error_ms']:.0f} ms)"
+
+    def over(recs: list[dict[str, Any]], clock: str) -> str:
+        fits = [(r["result"].get("latency_fit") or {}).get(clock) for r in recs]
+        fits = [f for f in fits if f and f.get("n")]
+        if not fits:
+            return "-"
+        med = float(np.median([f["median_rel_error"] for f in fits]))
+        worst = max(f["worst_rel_error"] for f in fits)
+        return f"{med:.0%} / {worst:.0%}"
+
+    lines = ["## Latency cost models", "",
+             "Latency `calibrated`: each model decision is charged `predicted x exp(r)`, predicted from its token "
+             "counts by the model's cost model, `r` drawn with the episode's seed from the calibration's residuals. "
+             "Errors are median / worst, relative (absolute): in the calibration (all its decisions; and its whole "
+             "episode of compact+fewshot, predicted by a fit without it), and over this study's episodes "
+             "(median of the episodes' median errors / worst decision) against the measured wall time (what a "
+             "loaded machine adds) and the deciding thread's CPU time.", "",
+             "| model | cost model [ms] | measured on | calibration fit | held-out episode | "
+             "study: vs wall | study: vs thread CPU |", "|---|---|---|---|---|---|---|"]
+    for name, recs in sorted(by_file.items()):
+        rel = recs[-1]["cost_model"].get("dir") or "calibration"
+        try:
+            cm = load(out / rel / name)
+        except ValueError:
+            lines.append(f"| {name} | (file not found in {rel}/) | | | | {over(recs, 'wall')} | {over(recs, 'thread_cpu')} |")
+            continue
+        c = cm.coefficients_ms
+        coeffs = (f"{c['call']:.0f} + {c['new_prompt_tokens']:.2f}/new prompt tok + {c['sampled_tokens']:.1f}/sampled "
+                  f"+ {c['forced_tokens']:.1f}/forced + {c['attention_kpos']:.3f}/k attended")
+        load_avg = cm.meta.get("load_average_before", ["?"])[0]
+        where = (f"{cm.profile.get('threads')} thread(s), clock {cm.clock}, {len(cm.samples)} decisions, load "
+                 f"{load_avg:.2f}, {cm.machine.get('date', '?')[:10]}" if isinstance(load_avg, float) else cm.clock)
+        held = (cm.fit.get("held_out") or {})
+        held_first = held.get(cm.meta.get("legs", [None])[0]) if cm.meta.get("legs") else None
+        lines.append(f"| {_name(recs[-1]['job']['subject'])} | {coeffs} | {where} | {pct(cm.fit.get('in_sample'))} | "
+                     f"{pct(held_first)} | {over(recs, 'wall')} | {over(recs, 'thread_cpu')} |")
+    loads = [r.get("load_average") for recs in by_file.values() for r in recs if r.get("load_average") is not None]
+    if loads:
+        lines += ["", f"Load average while the study ran: median {np.median(loads):.2f}, max {max(loads):.2f} "
+                      "(2 cores here)."]
+    return lines + [""]
+
+
+def write_report(out_dir: str | Path, title: str | None = None, metric: str = METRIC) -> Path:
     """Write report.md, results.csv and plots/ from the results file in `out_dir`."""
     out = Path(out_dir)
     store = ResultStore(out / "results.jsonl")
@@ -166,7 +355,7 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     if not records:
         raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
     _write_csv(records, out / "results.csv")
-    tables = aggregate(records)
+    tables = aggregate(records, metric)
     plots = write_plots(records, tables, out / "plots")
     env = records[-1].get("environment", {})
     study = title or records[-1].get("study", out.name)
@@ -176,11 +365,14 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
              f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
              f"context {profile['n_ctx']}, latency {profile['latency']}). "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
-             "Closest approach (CA) in metres, over the continuous trajectory; latency per model decision; "
-             "failure rate = replies without a valid action over model decisions; tok/s = new prompt plus "
-             "completion tokens per second of model time.", ""]
+             f"Closest approach (CA) in metres: {metric_label(records, metric)}; avg with its bootstrap 95% "
+             "interval over seeds; captured = episodes ending within 5 m, with the Wilson 95% interval; "
+             "latency per model decision as measured (wall), charged/dec = mission time charged per model "
+             "decision; failure rate = replies without a valid action over model decisions; tok/s = new "
+             "prompt plus completion tokens per second of model time.", ""]
     for scenario, rows in tables.items():
         lines += [f"## {scenario.upper()}", ""] + _table(rows) + _published_table(scenario) + [""]
+    lines += _comparison_section(tables) + _power_section(tables) + _cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
     pk = env.get("packages", {})

@@ -134,7 +134,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         from agent.latency import CostModel
 
         cost_model = CostModel.from_dict(cost_data)
-        base["cost_model"] = {"file": cost_data.get("file"), "digest": cost_model.digest()}
+        base["cost_model"] = {"file": cost_data.get("file"), "dir": cost_data.get("dir"), "digest": cost_model.digest()}
 
     for i, job in enumerate(jobs):
         if os.getppid() != parent_pid:  # the study was killed: stop, do not orphan work

@@ -1,0 +1,143 @@
+"""Intervals and tests for study tables: what a handful of seeds can and cannot say.
+
+- `mean_interval`: the mean with a bootstrap 95% interval over seeds (BCa, scipy), from a fixed
+  RNG seed so a report regenerates byte for byte.
+- `wilson_interval`: a rate (captures over episodes) with the Wilson score interval, which stays
+  inside [0, 1] and is sensible at 0 of 10.
+- `compare`: the difference of two means, its bootstrap interval and a permutation test's
+  p-value; strata (scenarios) are kept apart, so an average over scenarios is compared as one.
+- `seeds_needed` / `detectable_difference`: the two-sample power calculation from an observed
+  spread (t-test approximation, 80% power at the 5% level by default).
+
+At 5-10 seeds a bootstrap interval is a little narrower than its nominal level (about 91% at
+n = 10 for normal data: tests/test_stats.py measures it); the report says so.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as st
+
+__all__ = ["mean_interval", "wilson_interval", "compare", "Comparison", "seeds_needed", "detectable_difference",
+           "RNG_SEED"]
+
+RNG_SEED = 20240601  # every resampling in a report starts here: reports are reproducible
+LEVEL = 0.95
+
+
+def mean_interval(values: Sequence[float], level: float = LEVEL, n_resamples: int = 9999,
+                  seed: int = RNG_SEED) -> tuple[float, float, float]:
+    """(mean, low, high): the BCa bootstrap interval of the mean; a single or constant sample has
+    no spread to resample, so its interval is the value itself."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        return (math.nan, math.nan, math.nan)
+    m = float(x.mean())
+    if x.size == 1 or np.ptp(x) == 0:
+        return (m, m, m)
+    res = st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="BCa",
+                       vectorized=True, rng=np.random.default_rng(seed))
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    if not (math.isfinite(lo) and math.isfinite(hi)):  # BCa degenerates on near-constant data
+        res = st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="percentile",
+                           vectorized=True, rng=np.random.default_rng(seed))
+        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return (m, lo, hi)
+
+
+def wilson_interval(successes: int, n: int, level: float = LEVEL) -> tuple[float, float, float]:
+    """(rate, low, high) of `successes` out of `n` (Wilson score interval)."""
+    if n <= 0:
+        return (math.nan, math.nan, math.nan)
+    z = float(st.norm.ppf(0.5 + level / 2))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (p, max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """a minus b (positive: a is farther from the evader, i.e. worse)."""
+
+    difference: float
+    low: float
+    high: float
+    p_value: float
+    n_a: int
+    n_b: int
+    level: float = LEVEL
+
+    @property
+    def significant(self) -> bool:
+        return self.p_value < 1 - self.level
+
+
+def _strata(a: Sequence[float] | Mapping[str, Sequence[float]],
+            b: Sequence[float] | Mapping[str, Sequence[float]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    if isinstance(a, Mapping) != isinstance(b, Mapping):
+        raise TypeError("give both samples as sequences, or both as {stratum: values}")
+    if not isinstance(a, Mapping):
+        return [(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))]
+    shared = [k for k in a if k in b and len(a[k]) and len(b[k])]
+    return [(np.asarray(a[k], dtype=np.float64), np.asarray(b[k], dtype=np.float64)) for k in shared]
+
+
+def compare(a: Sequence[float] | Mapping[str, Sequence[float]], b: Sequence[float] | Mapping[str, Sequence[float]],
+            *, level: float = LEVEL, n_resamples: int = 9999, seed: int = RNG_SEED) -> Comparison:
+    """Difference of means (averaged over strata when given as {stratum: values}), with a
+    bootstrap interval (seeds resampled within each stratum) and a two-sided permutation test
+    (labels shuffled within each stratum)."""
+    strata = _strata(a, b)
+    if not strata:
+        raise ValueError("no stratum has values on both sides")
+    diff = float(np.mean([x.mean() - y.mean() for x, y in strata]))
+    rng = np.random.default_rng(seed)
+    boot = np.zeros(n_resamples)
+    perm = np.zeros(n_resamples)
+    for x, y in strata:
+        bx = x[rng.integers(x.size, size=(n_resamples, x.size))].mean(axis=1)
+        by = y[rng.integers(y.size, size=(n_resamples, y.size))].mean(axis=1)
+        boot += bx - by
+        pooled = np.concatenate([x, y])
+        order = np.argsort(rng.random((n_resamples, pooled.size)), axis=1)
+        shuffled = pooled[order]
+        perm += shuffled[:, :x.size].mean(axis=1) - shuffled[:, x.size:].mean(axis=1)
+    boot /= len(strata)
+    perm /= len(strata)
+    alpha = 1 - level
+    lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
+    extreme = int(np.sum(np.abs(perm) >= abs(diff) - 1e-12))
+    p = (extreme + 1) / (n_resamples + 1)
+    return Comparison(diff, float(lo), float(hi), float(p), sum(x.size for x, _ in strata),
+                      sum(y.size for _, y in strata), level)
+
+
+def seeds_needed(difference: float, sd: float, *, level: float = LEVEL, power: float = 0.8) -> int:
+    """Seeds per cell for a two-sample t-test to find `difference` with probability `power`."""
+    if difference <= 0 or not math.isfinite(sd):
+        raise ValueError("difference must be > 0 and sd finite")
+    if sd == 0:
+        return 2
+    z = st.norm.ppf(1 - (1 - level) / 2) + st.norm.ppf(power)
+    n = max(2, math.ceil(2 * (z * sd / difference) ** 2))
+    for _ in range(50):  # t quantiles for the degrees of freedom of n a side
+        df = 2 * n - 2
+        t = st.t.ppf(1 - (1 - level) / 2, df) + st.t.ppf(power, df)
+        n_new = max(2, math.ceil(2 * (t * sd / difference) ** 2))
+        if n_new == n:
+            break
+        n = n_new
+    return n
+
+
+def detectable_difference(sd: float, n: int, *, level: float = LEVEL, power: float = 0.8) -> float:
+    """The smallest difference of means `n` seeds a side find with probability `power`."""
+    if n < 2:
+        return math.inf
+    df = 2 * n - 2
+    t = st.t.ppf(1 - (1 - level) / 2, df) + st.t.ppf(power, df)
+    return float(t * sd * math.sqrt(2.0 / n))
