@@ -28,11 +28,13 @@ def _rows(report: str, heading: str) -> list[list[str]]:
 
 def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
     onboard = load(ROOT / "studies/onboard.toml")
-    assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0
-    models = {j.model for j in onboard.jobs if j.model}
-    assert models == {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
+    assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0 and onboard.profile.latency == "calibrated"
+    models = {(j.model, j.profile.memory_gib) for j in onboard.jobs if j.model}
+    assert models == {("smollm2-135m", 2.0), ("gemma3-270m", 2.0), ("qwen2.5-coder-0.5b", 2.0),
+                      ("qwen2.5-coder-1.5b", 2.0), ("qwen2.5-coder-1.5b", 4.0)}
     assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
-    assert len(onboard.jobs) == (4 + 3) * 4 * 5
+    assert len(onboard.jobs) == (5 + 3) * 4 * 10 and len({j.key for j in onboard.jobs}) == len(onboard.jobs)
+    assert onboard.calibration_dir == str(ROOT / "results" / "calibration")
     paper = load(ROOT / "studies/paper.toml")
     assert {j.strategy for j in paper.jobs if j.model} >= {"augmented", "augmented+fewshot", "cot", "finetuned", "baseline"}
     assert len({j.key for j in paper.jobs}) == len(paper.jobs)

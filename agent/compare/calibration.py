@@ -28,7 +28,7 @@ from typing import Any, Iterator
 from agent.latency import CostModel, fit, load
 
 __all__ = ["Leg", "WORKLOADS", "calibrate", "calibrate_job", "file_name", "load_for", "for_backend", "user_cache",
-           "StudyCostModels"]
+           "prepare", "StudyCostModels"]
 
 
 @dataclass(frozen=True)
@@ -177,6 +177,24 @@ def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") ->
         raise SystemExit(1) from None
 
 
+def prepare(study: Any, out: str | Path, jobs: list[Any] | None = None,
+            on_start: Callable[[str], Any] | None = None) -> "StudyCostModels":
+    """Calibrate, one model at a time and before any episode, every cost model `jobs` (default: the
+    study's) need and the store lacks; each in its own process under the profile's limits."""
+    import multiprocessing as mp
+
+    costs = StudyCostModels(study, Path(out))
+    ctx = mp.get_context("spawn")
+    for job, path in costs.missing(study.jobs if jobs is None else jobs):
+        if on_start:
+            on_start(path.name)
+        proc = ctx.Process(target=calibrate_job, args=(job, str(path), study.calibration_workload), daemon=True)
+        proc.start()
+        proc.join()
+        costs.failed(path, proc.exitcode)
+    return costs
+
+
 class StudyCostModels:
     """The study's stored cost models (latency = "calibrated"), handed to workers inside the jobs."""
 
@@ -191,7 +209,7 @@ class StudyCostModels:
             return []
         out: dict[Path, dict[str, Any]] = {}
         for job in pending:
-            if job.model:
+            if job.model and job.profile.latency == "calibrated":
                 d = job.to_dict()
                 path = self.dir / file_name(d)
                 if not path.exists():
@@ -208,7 +226,7 @@ class StudyCostModels:
 
     def attach(self, job: dict[str, Any]) -> dict[str, Any]:
         """The job with its cost model (or why there is none) for the worker."""
-        if not (self.on and job.get("model")):
+        if not (job.get("model") and job["profile"]["latency"] == "calibrated"):
             return job
         try:
             job["cost_model"] = load_for(job, self.dir).to_dict(samples=False)

@@ -18,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
     p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
     p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
+    p.add_argument("--calibrate-only", action="store_true",
+                   help="latency = \"calibrated\": measure the missing cost models (on a quiet machine) and stop")
     p.add_argument("--metric", default="closest_approach", choices=["closest_approach", "closest_approach_continuous"],
                    help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
 
@@ -62,6 +64,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    if args.calibrate_only:
+        from agent.compare import calibration
+
+        if not study.calibrated:
+            print(f"{study.name}: profile {study.profile.name!r} does not use latency 'calibrated'; nothing to calibrate")
+            return 0
+        costs = calibration.prepare(study, out, on_start=lambda name: print(f"calibrating {name} ...", flush=True))
+        for name, why in costs.errors.items():
+            print(f"{name}: {why}")
+        print(f"cost models in {costs.dir}")
+        return 0
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

@@ -159,15 +159,16 @@ def _name(subject: str) -> str:
     return subject.removesuffix("@default")
 
 
-def _table(rows: list[dict[str, Any]]) -> list[str]:
+def _table(rows: list[dict[str, Any]], show_profile: bool = False) -> list[str]:
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for row in rows:
+        name = _name(row["subject"]) + (f" [{row['profile']}]" if show_profile else "")
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
-            cells = [_name(row["subject"]), row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
+            cells = [name, row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
             cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
-            cells = [_name(row["subject"])] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
+            cells = [name] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -195,26 +196,34 @@ def _published_table(scenario: str | None) -> list[str]:
             + lines)
 
 
-def _cells(tables: dict[str, list[dict[str, Any]]]) -> dict[tuple[str, str], dict[str, dict[str, Any]]]:
-    """(subject, strategy) -> {scenario: row}, for the rows that flew."""
-    cells: dict[tuple[str, str], dict[str, dict[str, Any]]] = defaultdict(dict)
+Cell = tuple[str, str, str]  # (subject, strategy, profile)
+
+
+def _cells(tables: dict[str, list[dict[str, Any]]]) -> dict[Cell, dict[str, dict[str, Any]]]:
+    """(subject, strategy, profile) -> {scenario: row}, for the rows that flew."""
+    cells: dict[Cell, dict[str, dict[str, Any]]] = defaultdict(dict)
     for scenario, rows in tables.items():
         for row in rows:
             if row["status"] == "ok":
-                cells[(row["subject"], row["strategy"])][scenario] = row
+                cells[(row["subject"], row["strategy"], row["profile"])][scenario] = row
     return dict(cells)
+
+
+def _several_profiles(tables: dict[str, list[dict[str, Any]]]) -> bool:
+    return len({row["profile"] for rows in tables.values() for row in rows}) > 1
 
 
 def _overall(cell: dict[str, dict[str, Any]]) -> float:
     return float(np.mean([row["avg"] for row in cell.values()]))
 
 
-def _label(key: tuple[str, str]) -> str:
-    subject, strategy = key
-    return _name(subject) if strategy == "-" else f"{_name(subject)} {strategy}"
+def _label(key: Cell, show_profile: bool = False) -> str:
+    subject, strategy, profile = key
+    text = _name(subject) if strategy == "-" else f"{_name(subject)} {strategy}"
+    return text + (f" [{profile}]" if show_profile else "")
 
 
-def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[tuple[str, str], tuple[str, str], str]]:
+def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[Cell, Cell, str]]:
     """The table's headline comparisons: each model against the best baseline (lowest average over
     the scenarios) and against the next-larger model flying the same strategy."""
     cells = _cells(tables)
@@ -223,7 +232,7 @@ def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[tuple[
     pairs = []
     best = min(baselines, key=lambda k: _overall(cells[k])) if baselines else None
 
-    def params(k: tuple[str, str]) -> float:
+    def params(k: Cell) -> float:
         return next(iter(cells[k].values())).get("params") or 0.0
 
     for m in sorted(models, key=lambda k: (params(k), k)):
@@ -243,6 +252,7 @@ def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
         return []
     cells = _cells(tables)
     scenarios = list(tables)
+    show = _several_profiles(tables)
     head = ["comparison (a vs b)", "avg over scenarios: a - b [m] (95% CI), p"] + [s.upper() for s in scenarios]
     lines = ["## Is the difference significant?", "",
              "a minus b in average closest approach (positive: a ends farther away), with a bootstrap 95% "
@@ -256,10 +266,11 @@ def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
             if not xa:
                 return "-"
             c = compare(xa, xb)
-            text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), p={c.p_value:.3f}"
+            p = "p<0.001" if c.p_value < 0.001 else f"p={c.p_value:.3f}"
+            text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), {p}"
             return f"**{text}**" if c.significant else text
 
-        lines.append("| " + " | ".join([f"{_label(a)} vs {_label(b)} ({why})", cell(scenarios)]
+        lines.append("| " + " | ".join([f"{_label(a, show)} vs {_label(b, show)} ({why})", cell(scenarios)]
                                         + [cell([sc]) for sc in scenarios]) + " |")
     return lines + [""]
 
@@ -268,6 +279,7 @@ def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
     from agent.compare.stats import detectable_difference, seeds_needed
 
     cells = _cells(tables)
+    show = _several_profiles(tables)
     sizes = (10.0, 25.0, 50.0)
     head = ["cell", "seeds", "spread within a scenario (sd) [m]", "difference found now (80% power) [m]"] + \
            [f"seeds for {d:g} m" for d in sizes]
@@ -285,7 +297,7 @@ def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
         sd = float(np.sqrt(np.mean(var))) if var else 0.0
         found = detectable_difference(sd, n) if sd > 0 else 0.0
         need = [str(seeds_needed(d, sd)) if sd > 0 else "-" for d in sizes]
-        lines.append("| " + " | ".join([_label(key), str(n), f"{sd:.1f}", f"{found:.1f}"] + need) + " |")
+        lines.append("| " + " | ".join([_label(key, show), str(n), f"{sd:.1f}", f"{found:.1f}"] + need) + " |")
     return lines + [""]
 
 
@@ -359,11 +371,15 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
     plots = write_plots(records, tables, out / "plots")
     env = records[-1].get("environment", {})
     study = title or records[-1].get("study", out.name)
-    profile = records[-1]["job"]["profile"]
+    profiles = {r["job"]["profile"]["name"]: r["job"]["profile"] for r in records}
+
+    def describe(p: dict[str, Any]) -> str:
+        return (f"profile `{p['name']}` ({p['threads'] or 'all'} thread(s) per model, memory cap "
+                f"{str(p['memory_gib']) + ' GiB' if p['memory_gib'] else 'none'}, context {p['n_ctx']}, "
+                f"latency {p['latency']})")
+
     lines = [f"# Study: {study}", "",
-             f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} thread(s) per model, "
-             f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
-             f"context {profile['n_ctx']}, latency {profile['latency']}). "
+             f"{len(records)} episodes; " + "; ".join(describe(p) for p in profiles.values()) + ". "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
              f"Closest approach (CA) in metres: {metric_label(records, metric)}; avg with its bootstrap 95% "
              "interval over seeds; captured = episodes ending within 5 m, with the Wilson 95% interval; "
@@ -371,7 +387,7 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
              "decision; failure rate = replies without a valid action over model decisions; tok/s = new "
              "prompt plus completion tokens per second of model time.", ""]
     for scenario, rows in tables.items():
-        lines += [f"## {scenario.upper()}", ""] + _table(rows) + _published_table(scenario) + [""]
+        lines += [f"## {scenario.upper()}", ""] + _table(rows, _several_profiles(tables)) + _published_table(scenario) + [""]
     lines += _comparison_section(tables) + _power_section(tables) + _cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]

@@ -66,14 +66,11 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     running: list[_Running] = []
     limit = workers or default_workers(study)
     threads = str(study.profile.resolved_threads())
-    costs = calibration.StudyCostModels(study, out)
-    for job, path in costs.missing(pending):  # one at a time, before any episode: a quiet machine
+    def calibrating(name: str) -> None:
         if on_progress:
-            on_progress(finished, total, {"key": path.name, "status": "calibrating (once)"})
-        proc = ctx.Process(target=calibration.calibrate_job, args=(job, str(path), study.calibration_workload), daemon=True)
-        proc.start()
-        proc.join()
-        costs.failed(path, proc.exitcode)
+            on_progress(finished, total, {"key": name, "status": "calibrating (once)"})
+
+    costs = calibration.prepare(study, out, pending, calibrating)  # latency = "calibrated": cost models first
 
     def accept(record: dict[str, Any]) -> None:
         nonlocal finished

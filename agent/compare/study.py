@@ -4,7 +4,8 @@ A study expands into `Job`s, one per episode, each with a stable `key`, so a rer
 its results file already holds and a report can group rows without guessing.
 
     name = "onboard"
-    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" }]
+    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
+              { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" }]   # a model's own profile
     strategies = ["augmented+fewshot"]
     baselines = ["naive", "predictive", "lambert"]
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
@@ -102,7 +103,8 @@ class Study:
 
     @property
     def calibrated(self) -> bool:
-        return self.profile.latency == "calibrated"
+        """Whether any job's profile charges calibrated latency."""
+        return any(j.profile.latency == "calibrated" for j in self.jobs)
 
     def groups(self) -> dict[tuple[str, str, str], list[Job]]:
         out: dict[tuple[str, str, str], list[Job]] = {}
@@ -186,22 +188,24 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None))
+            models.append((m, None, profile))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend"}, where,
-                     "each model is a name or { name = ..., backend = ... }")
-            models.append((m["name"], m.get("backend")))
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile"}, where,
+                     "each model is a name or { name = ..., backend = ..., profile = ... }")
+            mp = m.get("profile", pname)
+            _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
+            models.append((m["name"], m.get("backend"), profiles[mp]))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
 
     jobs = []
-    for model, backend in models:
+    for model, backend, model_profile in models:
         for strat in strategies:
             for sc in scenarios:
                 for seed in seeds:
-                    jobs.append(Job(sc, seed, parse(strat).name, profile, model=model, backend=backend, run=run, env=env))
+                    jobs.append(Job(sc, seed, parse(strat).name, model_profile, model=model, backend=backend, run=run, env=env))
     for b in baselines:
         for sc in scenarios:
             for seed in seeds:
