@@ -10,12 +10,17 @@ from typing import Any
 DEFAULT_MODEL = "smollm2-135m"
 DEFAULT_SCENARIO = "pe1_e3_i3"
 DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU
+# Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
+# ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
+MODES = ("constrained", "text", "free")
+DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
 
 
 def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
                    strategy: str = DEFAULT_STRATEGY, mode: str = "constrained", threads: int | None = None,
                    n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
-                   seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0) -> Any:
+                   seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0,
+                   text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
     """An operator from CLI-style choices: a baseline policy, or a model behind a backend."""
     if policy:
         from agent.policies import make_policy
@@ -26,8 +31,12 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     from agent.strategies import parse
 
     strat = parse(strategy)  # fail on a typo before loading a model
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
     import backends
 
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
-    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode=mode, **overrides)
-    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed)
+    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode="constrained" if mode == "text" else mode,
+                           **overrides)
+    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed,
+                       text_chars=text_chars if mode == "text" else 0)

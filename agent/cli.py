@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agent.build import DEFAULT_MODEL, DEFAULT_SCENARIO, DEFAULT_STRATEGY, build_operator
+from agent.build import DEFAULT_MODEL, DEFAULT_SCENARIO, DEFAULT_STRATEGY, DEFAULT_TEXT_CHARS, MODES, build_operator
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
 
@@ -32,7 +32,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--policy", choices=["naive", "predictive", "lambert"], help="fly a baseline instead of a model")
     run.add_argument("--scenario", default=DEFAULT_SCENARIO, help="pe1_e{1..4}_i{1..4} (default %(default)s)")
     run.add_argument("--strategy", default=DEFAULT_STRATEGY, help="e.g. augmented+fewshot, compact+fewshot, cot, finetuned, baseline")
-    run.add_argument("--mode", choices=["constrained", "free"], default="constrained", help="grammar-constrained replies or free text + tolerant parser")
+    run.add_argument("--mode", choices=list(MODES), default="constrained",
+                     help="constrained: the grammar writes the call only; text: a line of free text, then the call "
+                          "(still valid); free: free text and the tolerant parser")
+    run.add_argument("--text-chars", type=int, default=DEFAULT_TEXT_CHARS,
+                     help="--mode text: longest line of text before the call (default %(default)s)")
     run.add_argument("--episodes", type=int, default=1)
     run.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed+i")
     run.add_argument("--latency", default="measured",
@@ -144,7 +148,7 @@ def _run(args: argparse.Namespace) -> int:
     operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
                               mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
                               temperature=args.temperature, base_url=args.base_url,
-                              episode_timeout=args.timeout or 240.0)
+                              episode_timeout=args.timeout or 240.0, text_chars=args.text_chars)
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     con = console()

@@ -95,16 +95,24 @@ class LLMOperator:
                  max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = 0,
                  reasoning_max_chars: int = 160, context_budget: int | None = None,
                  max_turns: int | None = None, fewshot: FewShotSchedule | None = None,
-                 horizon: float = 300.0) -> None:
+                 horizon: float = 300.0, text_chars: int = 0) -> None:
         from grammars import action_format
 
         self.backend = backend
         self.strategy = parse(strategy)
+        free = getattr(backend, "mode", "constrained") == "free"
+        # text_chars > 0, constrained: a line of free text (at most that long) before the call, as
+        # the paper's replies and the few-shot ones are written; the grammar still makes the call valid.
+        self.text_chars = 0 if free else int(text_chars)
         self.format = action_format(self.strategy.action_name, reasoning=self.strategy.wants_reasoning,
-                                    reasoning_max_chars=reasoning_max_chars)
+                                    reasoning_max_chars=reasoning_max_chars, preamble_max_chars=self.text_chars)
+        # the hand-written replies keep one shape in every mode: their text, a newline, the call
+        self.call_format = action_format(self.strategy.action_name, reasoning=self.strategy.wants_reasoning,
+                                         reasoning_max_chars=reasoning_max_chars)
         # None: the backend's safe budget for the format (what the grammar can emit; 256 in free mode).
         self.max_tokens = max_tokens
-        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0))
+        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0)
+                                 + self.text_chars // 2)
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
@@ -126,7 +134,7 @@ class LLMOperator:
         if callable(reset_cache):
             reset_cache()
         free = getattr(self.backend, "mode", "constrained") == "free"
-        system = self.strategy.system_prompt(self.format.instructions if free else None)
+        system = self.strategy.system_prompt(self.format.instructions if free or self.text_chars else None)
         self.conversation = Conversation(system, self.backend.count_tokens, budget=self.context_budget,
                                          max_turns=self.max_turns)
         self._pending_correction: str | None = None
@@ -134,11 +142,16 @@ class LLMOperator:
         if self.fewshot:
             self.fewshot.reset()
 
+    @property
+    def mode(self) -> str:
+        """The reply mode: "constrained" (the call only), "text" (text, then the call) or "free"."""
+        return "text" if self.text_chars else getattr(self.backend, "mode", "constrained")
+
     def describe(self) -> dict[str, Any]:
         """What produced the decisions, for results and transcripts (never a secret)."""
         info = dict(self.backend.describe()) if hasattr(self.backend, "describe") else {}
-        info.update(strategy=self.strategy.name, action_format=self.format.name,
-                    mode=getattr(self.backend, "mode", "constrained"), max_tokens=self.max_tokens,
+        info.update(strategy=self.strategy.name, action_format=self.format.name, mode=self.mode,
+                    text_chars=self.text_chars or None, max_tokens=self.max_tokens,
                     temperature=self.temperature, seed=self.seed)
         return info
 
@@ -181,7 +194,7 @@ class LLMOperator:
         with_reasoning = self.strategy.wants_reasoning
         action = ThrottleAction(throttle=tuple(round(float(x), 2) for x in throttle),
                                 reasoning=reasoning if with_reasoning else None)
-        text = self.format.serialise(action)
+        text = self.call_format.serialise(action)
         if not with_reasoning:
             text = reasoning + "\n" + text
         self.conversation.add("assistant", text, pinned=True)

@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from grammars.program import Program, State, Text, TEXT_CHARS
+from grammars.program import Program, State, Text
 
 __all__ = ["TokenConstraint", "greedy_tokenize"]
 
@@ -37,12 +37,13 @@ class TokenConstraint:
         text (text prefix, then a valid start of what follows) and their prefix lengths."""
         if k not in self._text_tables:
             after = (k + 1, self.program.pieces[k + 1].initial) if k + 1 < len(self.program.pieces) else None
+            chars = self.program.pieces[k].chars
             pure, pure_len, exits, exit_len = [], [], [], []
             for i, t in enumerate(self.texts):
                 if not t:
                     continue
                 j = 0
-                while j < len(t) and t[j] in TEXT_CHARS:
+                while j < len(t) and t[j] in chars:
                     j += 1
                 if j == len(t):
                     pure.append(i)

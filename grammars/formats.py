@@ -1,7 +1,8 @@
 """Action formats: one object per reply shape, holding its grammar, schema, parser and serialiser.
 
 The .gbnf and .schema.json files next to this module are the source of truth; this module only
-loads them, fills in the two knobs (decimals, reasoning length) and pairs them with parsers.
+loads them, fills in the knobs (decimals, reasoning length, free-text preamble length) and pairs
+them with parsers.
 """
 from __future__ import annotations
 
@@ -16,13 +17,14 @@ from typing import Any
 
 from grammars import gbnf
 from grammars.actions import DT, FT, RT, Action, DiscreteAction, ParseError, ThrottleAction
-from grammars.program import Choice, Lit, Num, Program, Text, TEXT_CHARS
+from grammars.program import PRINTABLE, TEXT_CHARS, Choice, Lit, Num, Program, Text
 
 __all__ = ["ActionFormat", "action_format", "NAMES", "load_text"]
 
 NAMES = ("apply_throttle", "perform_action")
 DEFAULT_REASONING_MAX_CHARS = 200
 DEFAULT_DECIMALS = 2
+DEFAULT_PREAMBLE_MAX_CHARS = 160
 
 
 def load_text(filename: str) -> str:
@@ -40,7 +42,7 @@ def _sub_rule(text: str, rule: str, pattern: str, replacement: str) -> str:
     return text[: m.start()] + new_line + text[m.end():]
 
 
-def _build_gbnf(name: str, reasoning: bool, reasoning_max_chars: int, decimals: int) -> str:
+def _build_gbnf(name: str, reasoning: bool, reasoning_max_chars: int, decimals: int, preamble: int = 0) -> str:
     text = load_text(f"{name}.gbnf")
     if name == "apply_throttle":
         text = _sub_rule(text, "digits", r"\{1,2\}", f"{{1,{decimals}}}")
@@ -52,6 +54,10 @@ def _build_gbnf(name: str, reasoning: bool, reasoning_max_chars: int, decimals: 
         text = text.rstrip("\n") + "\n" + r
     else:
         text = re.sub(r"^reasoned ::= .*\n", "", text, flags=re.M)
+    if preamble:  # the call becomes `call`, preceded by a line of free text
+        text = re.sub(r"^root ::=", "call ::=", text, flags=re.M)
+        p = _sub_rule(load_text("preamble.gbnf"), "preamble-text", r"\{0,200\}", f"{{0,{preamble}}}")
+        text = text.rstrip("\n") + "\n" + re.sub(r"^texted ::=", "root ::=", p, flags=re.M)
     return text
 
 
@@ -75,10 +81,11 @@ def _format_number(x: float, decimals: int) -> str:
     return s
 
 
-def _clean_reasoning(text: str, max_chars: int) -> str:
-    """Make free text fit the reasoning grammar: ASCII, no quote or backslash, bounded."""
-    text = text.replace('"', "'").replace("\\", "/")
-    text = "".join(ch if ch in TEXT_CHARS else " " for ch in text.replace("\n", " "))
+def _clean_reasoning(text: str, max_chars: int, chars: frozenset[str] = TEXT_CHARS) -> str:
+    """Make free text fit the reasoning grammar (or the preamble's, `chars`): one line, bounded."""
+    if chars is TEXT_CHARS:
+        text = text.replace('"', "'").replace("\\", "/")
+    text = "".join(ch if ch in chars else " " for ch in text.replace("\n", " "))
     return re.sub(r" {2,}", " ", text).strip()[:max_chars].rstrip()
 
 
@@ -95,11 +102,12 @@ class ActionFormat:
     tool: dict[str, Any]
     instructions: str
     program: Program = field(repr=False)
+    preamble_max_chars: int = 0  # > 0: a line of free text before the call (the paper's reply shape)
 
     @property
     def key(self) -> tuple:
         """Hashable identity, for caches keyed by format (e.g. token masks)."""
-        return (self.name, self.reasoning, self.reasoning_max_chars, self.decimals)
+        return (self.name, self.reasoning, self.reasoning_max_chars, self.decimals, self.preamble_max_chars)
 
     @cached_property
     def grammar(self) -> gbnf.Grammar:
@@ -114,7 +122,7 @@ class ActionFormat:
     def max_tokens(self) -> int:
         """A safe token budget for one constrained reply (a token is at least one character)."""
         longest = len(self.serialise(self._widest()))
-        return longest + (self.reasoning_max_chars if self.reasoning else 0) + 4
+        return longest + (self.reasoning_max_chars if self.reasoning else 0) + self.preamble_max_chars + 4
 
     def _widest(self) -> Action:
         r = "" if self.reasoning else None
@@ -125,7 +133,14 @@ class ActionFormat:
 
     # --- serialising -------------------------------------------------------------------------
     def serialise(self, action: Action) -> str:
-        """The reply text the grammar accepts for `action` (numbers rounded and clamped)."""
+        """The reply text the grammar accepts for `action` (numbers rounded and clamped); with a
+        preamble, the action's reasoning is the line of text before the call."""
+        if self.preamble_max_chars:
+            line = _clean_reasoning(action.reasoning or "", self.preamble_max_chars, PRINTABLE)
+            return line + "\n" + self._call(action if self.reasoning else type(action)(**{**action.__dict__, "reasoning": None}))
+        return self._call(action)
+
+    def _call(self, action: Action) -> str:
         head = ""
         if self.reasoning:
             head = f'"reasoning": "{_clean_reasoning(action.reasoning or "", self.reasoning_max_chars)}", '
@@ -140,12 +155,26 @@ class ActionFormat:
 
     # --- parsing ----------------------------------------------------------------------------
     def parse(self, text: str) -> Action:
-        """Strict: the whole reply is one JSON object matching the schema (any JSON spacing)."""
+        """Strict: the whole reply is one JSON object matching the schema (any JSON spacing);
+        with a preamble, one line of at most N printable characters, a newline, then that object.
+        The preamble is kept as the action's reasoning (unless the JSON carries its own)."""
+        line = None
+        if self.preamble_max_chars:
+            if not isinstance(text, str) or "\n" not in text:
+                raise ParseError("no newline between the text and the call")
+            line, text = text.split("\n", 1)
+            if len(line) > self.preamble_max_chars:
+                raise ParseError(f"text before the call is {len(line)} characters, over {self.preamble_max_chars}")
+            if any(ch not in PRINTABLE for ch in line):
+                raise ParseError("text before the call is not printable ASCII")
         try:
             obj = json.loads(text)
         except (json.JSONDecodeError, TypeError) as exc:
             raise ParseError(f"reply is not JSON: {exc}") from None
-        return self.from_arguments(obj, strict=True)
+        action = self.from_arguments(obj, strict=True)
+        if line is not None and not self.reasoning:
+            action = type(action)(**{**action.__dict__, "reasoning": line.strip() or None})
+        return action
 
     def from_arguments(self, obj: Any, *, strict: bool = True) -> Action:
         """An action from decoded function arguments; strict forbids extra or missing keys."""
@@ -203,20 +232,22 @@ def _throttle(obj: dict) -> tuple[float, float, float]:
     return (out[0], out[1], out[2])
 
 
-def _instructions(name: str, reasoning: bool, n: int, decimals: int) -> str:
+def _instructions(name: str, reasoning: bool, n: int, decimals: int, preamble: int = 0) -> str:
     lead = '{"reasoning": "<your reasoning, at most %d characters, no double quotes>", ' % n if reasoning else "{"
     ex = '{"reasoning": "...", ' if reasoning else "{"
+    start = ("Reply with one line of at most %d characters saying what you do and why, then on the next line "
+             "only one JSON object, " % preamble) if preamble else "Reply with only one JSON object, "
     if name == "apply_throttle":
-        return ("Reply with only one JSON object, " + lead + '"throttle": [x, y, z]}: the throttle in the inertial '
+        return (start + lead + '"throttle": [x, y, z]}: the throttle in the inertial '
                 f"frame, each number between -1 and 1 with at most {decimals} decimals, for example "
                 + ex + '"throttle": [0.5, -0.25, 0]}.')
-    return ("Reply with only one JSON object, " + lead + '"ft": F, "rt": R, "dt": D} in the vessel frame, where F is '
+    return (start + lead + '"ft": F, "rt": R, "dt": D} in the vessel frame, where F is '
             '"forward", "backward" or "none", R is "right", "left" or "none" and D is "down", "up" or "none", '
             "for example " + ex + '"ft": "forward", "rt": "none", "dt": "up"}.')
 
 
-def _program(name: str, reasoning: bool, n: int, decimals: int) -> Program:
-    pieces: list = [Lit("{")]
+def _program(name: str, reasoning: bool, n: int, decimals: int, preamble: int = 0) -> Program:
+    pieces: list = [Text(preamble, chars=PRINTABLE), Lit("\n{")] if preamble else [Lit("{")]
     if reasoning:
         pieces += [Lit('"reasoning": "'), Text(n), Lit('", ')]
     if name == "apply_throttle":
@@ -230,11 +261,13 @@ def _program(name: str, reasoning: bool, n: int, decimals: int) -> Program:
 @lru_cache(maxsize=None)
 def action_format(name: str, *, reasoning: bool = False,
                   reasoning_max_chars: int = DEFAULT_REASONING_MAX_CHARS,
-                  decimals: int = DEFAULT_DECIMALS) -> ActionFormat:
+                  decimals: int = DEFAULT_DECIMALS, preamble_max_chars: int = 0) -> ActionFormat:
     """The reply format `name` ("apply_throttle" or "perform_action"), optionally reasoning first.
 
     `reasoning_max_chars` bounds the reasoning string (the latency cost of thinking);
-    `decimals` (1-3) bounds the digits of each throttle number (fewer digits, fewer tokens).
+    `decimals` (1-3) bounds the digits of each throttle number (fewer digits, fewer tokens);
+    `preamble_max_chars` > 0 puts a line of free text of at most that many characters before the
+    call (the paper's reply shape), the grammar still making the call valid.
     """
     if name not in NAMES:
         raise ValueError(f"unknown action format {name!r}; choose from {', '.join(NAMES)}")
@@ -242,15 +275,18 @@ def action_format(name: str, *, reasoning: bool = False,
         raise ValueError(f"decimals must be 1, 2 or 3, got {decimals}")
     if not 1 <= int(reasoning_max_chars) <= 4000:
         raise ValueError(f"reasoning_max_chars must be in 1..4000, got {reasoning_max_chars}")
-    n, d = int(reasoning_max_chars), int(decimals)
+    if not 0 <= int(preamble_max_chars) <= 4000:
+        raise ValueError(f"preamble_max_chars must be in 0..4000 (0: no text before the call), got {preamble_max_chars}")
+    n, d, pre = int(reasoning_max_chars), int(decimals), int(preamble_max_chars)
     fn = _build_function(name, reasoning, n)
     tool_fn = copy.deepcopy(fn)
     tool_fn["strict"] = True
     return ActionFormat(
         name=name, reasoning=bool(reasoning), reasoning_max_chars=n, decimals=d,
-        gbnf=_build_gbnf(name, reasoning, n, d),
+        gbnf=_build_gbnf(name, reasoning, n, d, pre),
         json_schema=fn["parameters"],
         tool={"type": "function", "function": tool_fn},
-        instructions=_instructions(name, reasoning, n, d),
-        program=_program(name, reasoning, n, d),
+        instructions=_instructions(name, reasoning, n, d, pre),
+        program=_program(name, reasoning, n, d, pre),
+        preamble_max_chars=pre,
     )

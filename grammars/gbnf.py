@@ -239,8 +239,8 @@ def _class_regex(c: Cls) -> str:
 
 
 def _regex(g: Grammar, node: Node, stack: tuple[str, ...]) -> str:
-    if isinstance(node, Lit):
-        return re.escape(node.text)
+    if isinstance(node, Lit):  # control characters as escapes: regex engines other than re read them too
+        return re.escape(node.text).replace("\\\n", "\\n").replace("\\\t", "\\t")
     if isinstance(node, Cls):
         return _class_regex(node)
     if isinstance(node, Ref):

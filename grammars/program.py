@@ -6,7 +6,7 @@ token by token). The GBNF file stays the source of truth; tests check that every
 automaton accepts is accepted by the GBNF, and the other way round for serialised actions.
 
 A program is a sequence of pieces: Lit (fixed text), Num (a number in [-1, 1] with at most D
-decimals), Choice (one of a few words) and Text (up to N reasoning characters). A state is
+decimals), Choice (one of a few words) and Text (up to N characters of reasoning or free text). A state is
 (piece index, piece state); the program accepts when the index passes the last piece.
 """
 from __future__ import annotations
@@ -14,10 +14,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
-__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "State"]
+__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "PRINTABLE", "State"]
 
 # printable ASCII without '"' and '\\' - the GBNF's reasoning-char class [ !#-\[\]-~]
 TEXT_CHARS = frozenset(chr(c) for c in range(0x20, 0x7F)) - {'"', "\\"}
+# all printable ASCII - the GBNF's preamble-char class [ -~] (text outside the JSON needs no escapes)
+PRINTABLE = frozenset(chr(c) for c in range(0x20, 0x7F))
 DIGITS = frozenset("0123456789")
 
 State = tuple[int, Hashable]
@@ -96,15 +98,16 @@ class Choice:
 class Text:
     max_chars: int
     initial: Hashable = 0
+    chars: frozenset[str] = TEXT_CHARS
 
     def step(self, sub: int, ch: str) -> int | None:
-        return sub + 1 if sub < self.max_chars and ch in TEXT_CHARS else None
+        return sub + 1 if sub < self.max_chars and ch in self.chars else None
 
     def accepting(self, sub: int) -> bool:
         return True
 
     def next_chars(self, sub: int) -> frozenset[str]:
-        return TEXT_CHARS if sub < self.max_chars else frozenset()
+        return self.chars if sub < self.max_chars else frozenset()
 
 
 Piece = Lit | Num | Choice | Text

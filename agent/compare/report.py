@@ -20,7 +20,7 @@ import numpy as np
 from agent.compare.store import ResultStore
 
 COLUMNS = [
-    ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
+    ("subject", "model / baseline"), ("strategy", "strategy"), ("mode", "mode"), ("episodes", "n"),
     ("best", "best [m]"), ("avg", "avg [m]"), ("ci", "avg 95% CI [m]"), ("std", "std [m]"),
     ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
@@ -98,18 +98,26 @@ def _meta(rec: dict[str, Any]) -> dict[str, Any]:
     return {"size_mb": entry.size / 1e6 if entry.size else None, "params": parameter_count(entry.parameters)}
 
 
+def job_mode(job: dict[str, Any]) -> str:
+    """A model's reply mode (records made before modes were an axis have it in `run`); baselines: -."""
+    if job.get("policy"):
+        return "-"
+    return job.get("mode") or (job.get("run") or {}).get("mode", "constrained")
+
+
 def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, list[dict[str, Any]]]:
     """Rows per scenario: one per (model or baseline, strategy), over its episodes."""
     from agent.compare.stats import mean_interval, wilson_interval
 
-    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    groups: dict[tuple[str, str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for rec in records:
         job = rec["job"]
-        groups[(job["scenario"], job["subject"], job["strategy"], job["profile"]["name"])].append(rec)
+        groups[(job["scenario"], job["subject"], job["strategy"], job_mode(job), job["profile"]["name"])].append(rec)
     out: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for (scenario, subject, strategy, profile), recs in sorted(groups.items()):
+    for (scenario, subject, strategy, mode, profile), recs in sorted(groups.items()):
         ok = [r for r in recs if r["status"] == "ok"]
-        row: dict[str, Any] = {"scenario": scenario, "subject": subject, "strategy": strategy, "profile": profile,
+        row: dict[str, Any] = {"scenario": scenario, "subject": subject, "strategy": strategy, "mode": mode,
+                               "profile": profile,
                                "episodes": len(ok), "status": "ok" if ok else recs[-1]["status"],
                                "error": None if ok else recs[-1].get("error")}
         row.update(_meta(ok[0] if ok else recs[-1]))
@@ -165,7 +173,7 @@ def _table(rows: list[dict[str, Any]], show_profile: bool = False) -> list[str]:
         name = _name(row["subject"]) + (f" [{row['profile']}]" if show_profile else "")
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
-            cells = [name, row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
+            cells = [name, row["strategy"], row["mode"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
             cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
             cells = [name] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
@@ -196,16 +204,16 @@ def _published_table(scenario: str | None) -> list[str]:
             + lines)
 
 
-Cell = tuple[str, str, str]  # (subject, strategy, profile)
+Cell = tuple[str, str, str, str]  # (subject, strategy, mode, profile)
 
 
 def _cells(tables: dict[str, list[dict[str, Any]]]) -> dict[Cell, dict[str, dict[str, Any]]]:
-    """(subject, strategy, profile) -> {scenario: row}, for the rows that flew."""
+    """(subject, strategy, mode, profile) -> {scenario: row}, for the rows that flew."""
     cells: dict[Cell, dict[str, dict[str, Any]]] = defaultdict(dict)
     for scenario, rows in tables.items():
         for row in rows:
             if row["status"] == "ok":
-                cells[(row["subject"], row["strategy"], row["profile"])][scenario] = row
+                cells[(row["subject"], row["strategy"], row["mode"], row["profile"])][scenario] = row
     return dict(cells)
 
 
@@ -213,14 +221,18 @@ def _several_profiles(tables: dict[str, list[dict[str, Any]]]) -> bool:
     return len({row["profile"] for rows in tables.values() for row in rows}) > 1
 
 
+def _several_modes(tables: dict[str, list[dict[str, Any]]]) -> bool:
+    return len({row["mode"] for rows in tables.values() for row in rows if row["mode"] != "-"}) > 1
+
+
 def _overall(cell: dict[str, dict[str, Any]]) -> float:
     return float(np.mean([row["avg"] for row in cell.values()]))
 
 
-def _label(key: Cell, show_profile: bool = False) -> str:
-    subject, strategy, profile = key
+def _label(key: Cell, show_profile: bool = False, show_mode: bool = False) -> str:
+    subject, strategy, mode, profile = key
     text = _name(subject) if strategy == "-" else f"{_name(subject)} {strategy}"
-    return text + (f" [{profile}]" if show_profile else "")
+    return text + (f" {mode}" if show_mode and mode != "-" else "") + (f" [{profile}]" if show_profile else "")
 
 
 def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[Cell, Cell, str]]:
@@ -238,7 +250,7 @@ def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[Cell, 
     for m in sorted(models, key=lambda k: (params(k), k)):
         if best:
             pairs.append((m, best, "best baseline"))
-        larger = sorted((o for o in models if o[1] == m[1] and params(o) > params(m)), key=params)
+        larger = sorted((o for o in models if o[1:3] == m[1:3] and params(o) > params(m)), key=params)
         if larger:
             pairs.append((m, larger[0], "next-larger model"))
     return pairs
@@ -252,7 +264,7 @@ def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
         return []
     cells = _cells(tables)
     scenarios = list(tables)
-    show = _several_profiles(tables)
+    show, modes = _several_profiles(tables), _several_modes(tables)
     head = ["comparison (a vs b)", "avg over scenarios: a - b [m] (95% CI), p"] + [s.upper() for s in scenarios]
     lines = ["## Is the difference significant?", "",
              "a minus b in average closest approach (positive: a ends farther away), with a bootstrap 95% "
@@ -270,7 +282,7 @@ def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
             text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), {p}"
             return f"**{text}**" if c.significant else text
 
-        lines.append("| " + " | ".join([f"{_label(a, show)} vs {_label(b, show)} ({why})", cell(scenarios)]
+        lines.append("| " + " | ".join([f"{_label(a, show, modes)} vs {_label(b, show, modes)} ({why})", cell(scenarios)]
                                         + [cell([sc]) for sc in scenarios]) + " |")
     return lines + [""]
 
@@ -279,7 +291,7 @@ def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
     from agent.compare.stats import detectable_difference, seeds_needed
 
     cells = _cells(tables)
-    show = _several_profiles(tables)
+    show, modes = _several_profiles(tables), _several_modes(tables)
     sizes = (10.0, 25.0, 50.0)
     head = ["cell", "seeds", "spread within a scenario (sd) [m]", "difference found now (80% power) [m]"] + \
            [f"seeds for {d:g} m" for d in sizes]
@@ -297,7 +309,7 @@ def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
         sd = float(np.sqrt(np.mean(var))) if var else 0.0
         found = detectable_difference(sd, n) if sd > 0 else 0.0
         need = [str(seeds_needed(d, sd)) if sd > 0 else "-" for d in sizes]
-        lines.append("| " + " | ".join([_label(key, show), str(n), f"{sd:.1f}", f"{found:.1f}"] + need) + " |")
+        lines.append("| " + " | ".join([_label(key, show, modes), str(n), f"{sd:.1f}", f"{found:.1f}"] + need) + " |")
     return lines + [""]
 
 
@@ -452,10 +464,12 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
 
     folder.mkdir(parents=True, exist_ok=True)
     by_subject: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    show, modes = _several_profiles(tables), _several_modes(tables)
     for rows in tables.values():
         for row in rows:
             if row["status"] == "ok":
-                by_subject[f"{_name(row['subject'])} {row['strategy']}".replace(" -", "")].append(row)
+                key = (row["subject"], row["strategy"], row["mode"], row["profile"])
+                by_subject[_label(key, show, modes)].append(row)
     names = sorted(by_subject)
     avg_ca = [float(np.mean([r["avg"] for r in by_subject[n]])) for n in names]
     p50 = [max(float(np.median([r["p50"] for r in by_subject[n]])), 0.01) for n in names]
@@ -514,6 +528,8 @@ def _series(rec: dict[str, Any], root: Path) -> tuple[Any, Any] | None:
 def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Path:
     """Distance over time, one line per model or baseline, for the first scenario and seed run."""
     ok = [r for r in records if r["status"] == "ok"]
+    several_profiles = len({r["job"]["profile"]["name"] for r in ok}) > 1
+    several_modes = len({job_mode(r["job"]) for r in ok} - {"-"}) > 1
     fig, ax = plt.subplots(figsize=(8, 5))
     if ok:
         scenario, seed = ok[0]["job"]["scenario"], min(r["job"]["seed"] for r in ok)
@@ -522,7 +538,9 @@ def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Pat
                 continue
             series = _series(r, folder.parent)
             if series is not None:
-                ax.plot(*series, label=f"{_name(r['job']['subject'])} {r['job']['strategy']}".replace(" -", ""))
+                job = r["job"]
+                ax.plot(*series, label=_label((job["subject"], job["strategy"], job_mode(job), job["profile"]["name"]),
+                                              several_profiles, several_modes))
         ax.set_title(f"{scenario}, seed {seed}")
     ax.set_yscale("log")
     ax.set_xlabel("mission time [s]")

@@ -7,6 +7,8 @@ its results file already holds and a report can group rows without guessing.
     models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
               { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" }]   # a model's own profile
     strategies = ["augmented+fewshot"]
+    modes = ["constrained", "text", "free"]   # reply modes (default: [run] mode, else constrained)
+    skip = [{ model = "smollm2-135m", mode = "free" }]   # cells not worth flying (any fields, lists allowed)
     baselines = ["naive", "predictive", "lambert"]
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
     seeds = 5                      # or a list: [0, 1, 2]
@@ -31,9 +33,10 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
     "ground": {"threads": 0, "memory_gib": 0.0, "n_ctx": 4096, "latency": "measured"},
 }
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
-RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature"}
-TOP_KEYS = {"name", "description", "models", "strategies", "baselines", "scenarios", "seeds", "profile",
-            "profiles", "env", "run", "calibration"}
+RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature", "text_chars"}
+TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines", "scenarios", "seeds", "profile",
+            "profiles", "env", "run", "calibration", "skip"}
+SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
 CALIBRATION_KEYS = {"dir", "workload"}
 
 
@@ -66,6 +69,7 @@ class Job:
     model: str | None = None
     backend: str | None = None
     policy: str | None = None
+    mode: str = "constrained"  # reply mode of a model: constrained, text or free
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
@@ -77,12 +81,14 @@ class Job:
     @property
     def group(self) -> tuple[str, str, str]:
         """Episodes that share one loaded model (and one worker process)."""
-        return (self.subject, self.strategy, self.profile.name)
+        return (self.subject, self.strategy if self.mode == "constrained" else f"{self.strategy}/{self.mode}",
+                self.profile.name)
 
     @property
     def key(self) -> str:
-        """Unique within a study and stable across reruns: what resume matches on."""
-        return "|".join([self.subject, self.strategy, self.profile.name, self.scenario, str(self.seed)])
+        """Unique within a study and stable across reruns: what resume matches on. The default
+        mode is left out, so results made before modes were an axis keep their keys."""
+        return "|".join([*self.group, self.scenario, str(self.seed)])
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -161,6 +167,16 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         seeds = list(range(seeds))
     _require(isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds), where, "seeds must be a count or a list of integers")
 
+    from agent.build import MODES
+
+    run_mode = data.get("run", {}).get("mode", "constrained") if isinstance(data.get("run"), dict) else "constrained"
+    modes = data.get("modes", [run_mode])
+    _require(isinstance(modes, list) and modes and all(m in MODES for m in modes), where,
+             f"modes must be a non-empty list of {', '.join(MODES)}")
+    skip = data.get("skip", [])
+    _require(isinstance(skip, list) and all(isinstance(x, dict) and x and set(x) <= SKIP_KEYS for x in skip), where,
+             f"skip must be a list of tables matching on {', '.join(sorted(SKIP_KEYS))}, "
+             'e.g. skip = [{ model = "smollm2-135m", mode = "free" }]')
     strategies = data.get("strategies", ["augmented+fewshot"])
     _require(isinstance(strategies, list) and strategies, where, "strategies must be a non-empty list")
     for s in strategies:
@@ -201,11 +217,19 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     _require(models or baselines, where, "give at least one model or baseline")
 
     jobs = []
+    def skipped(**fields: str) -> bool:
+        return any(all(fields[k] in (v if isinstance(v, list) else [v]) for k, v in rule.items()) for rule in skip)
+
     for model, backend, model_profile in models:
         for strat in strategies:
-            for sc in scenarios:
-                for seed in seeds:
-                    jobs.append(Job(sc, seed, parse(strat).name, model_profile, model=model, backend=backend, run=run, env=env))
+            name = parse(strat).name
+            for mode in modes:
+                for sc in scenarios:
+                    if skipped(model=model, strategy=name, mode=mode, scenario=sc, profile=model_profile.name):
+                        continue
+                    for seed in seeds:
+                        jobs.append(Job(sc, seed, name, model_profile, model=model, backend=backend, mode=mode,
+                                        run=run, env=env))
     for b in baselines:
         for sc in scenarios:
             for seed in seeds:

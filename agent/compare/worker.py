@@ -60,10 +60,12 @@ def _operator(job: dict[str, Any]) -> Any:
     run = job["run"]
     if job["policy"]:
         return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)))
+    options = {"text_chars": int(run["text_chars"])} if "text_chars" in run else {}
     return build_operator(model=job["model"], backend=job["backend"], strategy=job["strategy"],
-                          mode=run.get("mode", "constrained"), threads=job["profile"]["threads"] or os.cpu_count(),
+                          mode=job.get("mode") or run.get("mode", "constrained"),
+                          threads=job["profile"]["threads"] or os.cpu_count(),
                           n_ctx=job["profile"]["n_ctx"], max_tokens=run.get("max_tokens"),
-                          temperature=float(run.get("temperature", 0.0)))
+                          temperature=float(run.get("temperature", 0.0)), **options)
 
 
 def distance_series(transcript: Path) -> dict[str, list[float]]:
