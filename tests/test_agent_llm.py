@@ -70,3 +70,19 @@ def test_kspdg_agent_builds_its_own_operator_from_a_model_name():
         if term or trunc:
             break
     assert info["closest_approach"] < 50.0  # Lambert-MPC, driven by KSPDG's call pattern
+
+
+def test_text_mode_keeps_the_models_words_before_a_call_that_cannot_fail(smollm2, tmp_path):
+    path = tmp_path / "transcript.jsonl"
+    op = LLMOperator(smollm2, "compact+fewshot", text_chars=80)
+    assert op.mode == "text" and "one line of at most 80 characters" in op.conversation.system
+    result = run_episode(sim.make("pe1_e1_i3", episode_timeout=25.0), op, seed=0, latency="none", transcript=path)
+    model = [r for r in read(path) if r["type"] == "decision" and r["source"] == "model"]
+    assert result.failures == 0 and model
+    for d in model:
+        line, call = d["text"].split("\n", 1)
+        assert len(line) <= 80 and call.startswith('{"throttle": [')
+        assert d["action"].get("reasoning") == (line.strip() or None)  # the words are kept with the action
+    # the text is the model's own: it wrote some, the grammar forced only the call's syntax
+    assert any(d["action"].get("reasoning") for d in model)
+    assert all(d["completion_tokens"] - d["forced_tokens"] > 3 for d in model)

@@ -17,7 +17,14 @@ from grammars.formats import NAMES
 
 FORMATS = [action_format(n, reasoning=r, reasoning_max_chars=40, decimals=d)
            for n in NAMES for r in (False, True) for d in ((1, 2, 3) if n == "apply_throttle" else (2,))]
-IDS = [f"{f.name}-r{int(f.reasoning)}-d{f.decimals}" for f in FORMATS]
+FORMATS += [action_format(n, preamble_max_chars=30) for n in NAMES]  # a line of text, then the call
+IDS = [f"{f.name}-r{int(f.reasoning)}-d{f.decimals}" + (f"-text{f.preamble_max_chars}" if f.preamble_max_chars else "")
+       for f in FORMATS]
+
+
+def call_json(fmt, text: str):
+    """The call's JSON arguments in a reply (after the line of text, for formats with one)."""
+    return json.loads(text.split("\n", 1)[1] if fmt.preamble_max_chars else text)
 ASCII = [chr(c) for c in range(0x20, 0x7F)]
 
 
@@ -42,7 +49,7 @@ def from_grammar(g: gbnf.Grammar, node: gbnf.Node | None = None) -> st.SearchStr
 
 def actions(fmt) -> st.SearchStrategy:
     """Any valid action of the format: arbitrary-precision throttles in [-1, 1], any reasoning text."""
-    reasoning = st.text(max_size=300) if fmt.reasoning else st.none()
+    reasoning = st.text(max_size=300) if fmt.reasoning or fmt.preamble_max_chars else st.none()
     if fmt.name == "apply_throttle":
         x = st.floats(-1.0, 1.0, allow_nan=False)
         return st.builds(lambda a, b, c, r: ThrottleAction((a, b, c), r), x, x, x, reasoning)
@@ -57,13 +64,15 @@ def test_every_string_the_grammar_accepts_is_a_valid_in_range_action(fmt, data):
     text = data.draw(from_grammar(fmt.grammar))
     assert fmt.grammar.matches(text)
     action = fmt.parse(text)
-    jsonschema.validate(json.loads(text), fmt.json_schema)  # grammar language is inside the schema
+    jsonschema.validate(call_json(fmt, text), fmt.json_schema)  # grammar language is inside the schema
     assert fmt.program.accepts(text)  # and inside the decoder's automaton
     assert re.fullmatch(fmt.regex, text)  # and inside the regex given to outlines
     if fmt.name == "apply_throttle":
         assert all(-1.0 <= x <= 1.0 for x in action.throttle)
     if fmt.reasoning:
         assert len(action.reasoning) <= fmt.reasoning_max_chars
+    if fmt.preamble_max_chars:  # the text before the call is kept, as the action's reasoning
+        assert (action.reasoning or "") == text.split("\n", 1)[0].strip()
 
 
 @pytest.mark.parametrize("fmt", FORMATS, ids=IDS)
@@ -74,7 +83,7 @@ def test_every_in_range_action_serialises_to_a_string_the_grammar_accepts(fmt, d
     text = fmt.serialise(action)
     assert fmt.grammar.matches(text), text
     assert fmt.program.accepts(text), text
-    jsonschema.validate(json.loads(text), fmt.json_schema)
+    jsonschema.validate(call_json(fmt, text), fmt.json_schema)
     back = fmt.parse(text)
     if fmt.name == "apply_throttle":
         step = 10 ** -fmt.decimals
@@ -91,7 +100,7 @@ def test_decoder_automaton_and_gbnf_agree_on_near_misses(fmt, data):
     text = data.draw(from_grammar(fmt.grammar))
     i = data.draw(st.integers(0, len(text)))
     op = data.draw(st.sampled_from(["insert", "delete", "replace"]))
-    ch = data.draw(st.sampled_from(list('0123456789.-, ]}"{fbnr') + ["a"]))
+    ch = data.draw(st.sampled_from(list('0123456789.-, ]}"{fbnr\n') + ["a"]))
     if op == "insert":
         text = text[:i] + ch + text[i:]
     elif op == "delete":

@@ -16,7 +16,7 @@ from tests.test_grammars import actions, from_grammar
 llama_cpp = pytest.importorskip("llama_cpp")
 
 FORMATS = [action_format(n, reasoning=r, reasoning_max_chars=40) for n in ("apply_throttle", "perform_action")
-           for r in (False, True)]
+           for r in (False, True)] + [action_format("apply_throttle", preamble_max_chars=30)]
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def llama_accepts(llm, gbnf: str, text: str) -> bool:
         llama_cpp.llama_sampler_free(smpl)
 
 
-@pytest.mark.parametrize("fmt", FORMATS, ids=lambda f: f"{f.name}-r{int(f.reasoning)}")
+@pytest.mark.parametrize("fmt", FORMATS, ids=lambda f: f"{f.name}-r{int(f.reasoning)}-text{f.preamble_max_chars}")
 @settings(max_examples=25, deadline=None)
 @given(data=st.data())
 def test_llama_cpp_accepts_what_the_grammar_generates(vocab_model, fmt, data):
@@ -56,7 +56,7 @@ def test_llama_cpp_accepts_what_the_grammar_generates(vocab_model, fmt, data):
     assert llama_accepts(vocab_model, fmt.gbnf, text), text
 
 
-@pytest.mark.parametrize("fmt", FORMATS, ids=lambda f: f"{f.name}-r{int(f.reasoning)}")
+@pytest.mark.parametrize("fmt", FORMATS, ids=lambda f: f"{f.name}-r{int(f.reasoning)}-text{f.preamble_max_chars}")
 @settings(max_examples=25, deadline=None)
 @given(data=st.data())
 def test_llama_cpp_accepts_every_serialised_action(vocab_model, fmt, data):

@@ -14,8 +14,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=5, help="episodes per worker process (one model load)")
     p.add_argument("--models", help="comma-separated: replace the study's models")
     p.add_argument("--strategies", help="comma-separated: replace the study's strategies")
+    p.add_argument("--modes", help="comma-separated: replace the study's reply modes (constrained, text, free)")
     p.add_argument("--scenarios", help="comma-separated: replace the study's scenarios")
     p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
+    p.add_argument("--top", type=int, metavar="N",
+                   help="only each model's N best cells (strategy and mode, by average CA in --out's results so far) "
+                        "and the baselines: with --seeds, a second stage that adds seeds where they separate rows")
     p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
     p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
     p.add_argument("--calibrate-only", action="store_true",
@@ -38,7 +42,8 @@ def _study(args: argparse.Namespace) -> Any:
             raise StudyError(f"{path}: no such study file; see studies/ for examples")
         data = tomllib.loads(path.read_text())
         where = str(path)
-    for flag, key in (("models", "models"), ("strategies", "strategies"), ("scenarios", "scenarios"), ("baselines", "baselines")):
+    for flag, key in (("models", "models"), ("strategies", "strategies"), ("modes", "modes"), ("scenarios", "scenarios"),
+                      ("baselines", "baselines")):
         value = getattr(args, flag)
         if value is not None:
             data[key] = [v.strip() for v in value.split(",") if v.strip()]
@@ -49,6 +54,22 @@ def _study(args: argparse.Namespace) -> Any:
     if not data:
         raise StudyError("give a study file (e.g. studies/onboard.toml) or --models/--scenarios flags, or --report DIR")
     return build(data, where)
+
+
+def _top_cells(study: Any, out: Any, n: int) -> Any:
+    """The study cut to each model's `n` best cells in the results so far, and its baselines."""
+    from agent.compare.report import aggregate, ranked_cells
+    from agent.compare.store import ResultStore
+    from agent.compare.study import StudyError
+
+    if n < 1:
+        raise StudyError(f"--top {n}: give at least 1")
+    records = list(ResultStore(out / "results.jsonl").records().values())
+    if not records:
+        raise StudyError(f"--top needs results to rank: {out}/results.jsonl is empty; run the study first")
+    keep = {cell for cells in ranked_cells(aggregate(records)).values() for cell in cells[:n]}
+    study.jobs = [j for j in study.jobs if j.policy or (j.subject, j.strategy, j.mode, j.profile.name) in keep]
+    return study
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    if args.top is not None:
+        study = _top_cells(study, out, args.top)
     if args.calibrate_only:
         from agent.compare import calibration
 

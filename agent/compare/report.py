@@ -144,13 +144,14 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
                 p50=float(np.median([r["latency_p50"] for r in res])) * 1000,
                 p95=float(np.max([r["latency_p95"] for r in res])) * 1000,
                 prompt_tokens=sum(r["prompt_tokens"] for r in res) / max(asked, 1),
+                new_prompt_tokens=sum(r["prompt_tokens"] - r["cached_tokens"] for r in res) / max(asked, 1),
                 completion_tokens=sum(r["completion_tokens"] for r in res) / max(asked, 1),
                 tokens_per_s=new_tokens / latency_total if latency_total > 0 and new_tokens else None,
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
                 latencies=[r["latency_p50"] for r in res],
             )
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
-                for k in ("failure_rate", "prompt_tokens", "completion_tokens", "tokens_per_s"):
+                for k in ("failure_rate", "prompt_tokens", "new_prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
         out[scenario].append(row)
     return dict(out)
@@ -235,24 +236,43 @@ def _label(key: Cell, show_profile: bool = False, show_mode: bool = False) -> st
     return text + (f" {mode}" if show_mode and mode != "-" else "") + (f" [{profile}]" if show_profile else "")
 
 
+def ranked_cells(tables: dict[str, list[dict[str, Any]]]) -> dict[tuple[str, str], list[Cell]]:
+    """Each model's (and profile's) cells, best first: lowest average over the scenarios, cells that
+    flew every scenario of the study before the others."""
+    cells = _cells(tables)
+    n = len(tables)
+    out: dict[tuple[str, str], list[Cell]] = defaultdict(list)
+    for key in cells:
+        if key[1] != "-":
+            out[(key[0], key[3])].append(key)
+    return {m: sorted(keys, key=lambda k: (len(cells[k]) < n, _overall(cells[k]), k)) for m, keys in out.items()}
+
+
+def best_cells(tables: dict[str, list[dict[str, Any]]]) -> dict[tuple[str, str], Cell]:
+    """Each model's (and profile's) best cell: the strategy and mode with the lowest average over
+    the scenarios, among its cells that flew every scenario the study has (where there are any)."""
+    return {m: keys[0] for m, keys in ranked_cells(tables).items()}
+
+
 def headline_pairs(tables: dict[str, list[dict[str, Any]]]) -> list[tuple[Cell, Cell, str]]:
-    """The table's headline comparisons: each model against the best baseline (lowest average over
-    the scenarios) and against the next-larger model flying the same strategy."""
+    """The table's headline comparisons: each model (its best cell, when it flew several strategies
+    or modes) against the best baseline (lowest average over the scenarios) and against the
+    next-larger model's best cell."""
     cells = _cells(tables)
     baselines = [k for k in cells if k[1] == "-"]
-    models = [k for k in cells if k[1] != "-"]
-    pairs = []
     best = min(baselines, key=lambda k: _overall(cells[k])) if baselines else None
 
     def params(k: Cell) -> float:
         return next(iter(cells[k].values())).get("params") or 0.0
 
-    for m in sorted(models, key=lambda k: (params(k), k)):
+    models = sorted(best_cells(tables).values(), key=lambda k: (params(k), k))
+    pairs = []
+    for m in models:
         if best:
             pairs.append((m, best, "best baseline"))
-        larger = sorted((o for o in models if o[1:3] == m[1:3] and params(o) > params(m)), key=params)
+        larger = [o for o in models if params(o) > params(m)]
         if larger:
-            pairs.append((m, larger[0], "next-larger model"))
+            pairs.append((m, min(larger, key=lambda o: (params(o), o)), "next-larger model"))
     return pairs
 
 
@@ -277,14 +297,125 @@ def _comparison_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
             xb = {sc: cells[b][sc]["values"] for sc in which if sc in cells[a] and sc in cells[b]}
             if not xa:
                 return "-"
-            c = compare(xa, xb)
-            p = "p<0.001" if c.p_value < 0.001 else f"p={c.p_value:.3f}"
-            text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), {p}"
-            return f"**{text}**" if c.significant else text
+            return _diff(compare(xa, xb))
 
         lines.append("| " + " | ".join([f"{_label(a, show, modes)} vs {_label(b, show, modes)} ({why})", cell(scenarios)]
                                         + [cell([sc]) for sc in scenarios]) + " |")
     return lines + [""]
+
+
+def _diff(c: Any) -> str:
+    """A comparison as the tables print it: difference (95% CI), p; bold when significant."""
+    p = "p<0.001" if c.p_value < 0.001 else f"p={c.p_value:.3f}"
+    text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), {p}"
+    return f"**{text}**" if c.significant else text
+
+
+def _cell_summary(cell: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """One cell over its scenarios: the paper's best / avg (mean of the scenarios' means, with the
+    stratified bootstrap interval), captures, failures, charged latency and tokens per decision."""
+    from agent.compare.stats import mean_interval
+
+    rows = list(cell.values())
+    avg, lo, hi = mean_interval({sc: row["values"] for sc, row in cell.items()})
+    return {"best": min(row["best"] for row in rows), "avg": avg, "ci": (lo, hi),
+            "captured": sum(row["captured"][0] for row in rows), "episodes": sum(row["episodes"] for row in rows),
+            "failure_rate": _mean_or_none([row.get("failure_rate") for row in rows]),
+            "charged": _mean_or_none([row.get("charged") for row in rows]),
+            "prompt_new": _mean_or_none([row.get("new_prompt_tokens") for row in rows]),
+            "completion": _mean_or_none([row.get("completion_tokens") for row in rows]),
+            "scenarios": len(rows)}
+
+
+def _mean_or_none(values: list[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _paper_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Per model, every strategy and reply mode it flew, in the paper's layout (best / avg over the
+    scenarios), the best one marked and tested against the runner-up."""
+    from agent.compare.stats import compare
+
+    cells = _cells(tables)
+    models = ranked_cells(tables)
+    if not any(len(v) > 1 for v in models.values()):
+        return []
+    show = _several_profiles(tables)
+    n_sc = len(tables)
+    lines = ["## Strategies and reply modes, per model (the paper's layout)", "",
+             f"Closest approach over the {n_sc} scenarios: best episode, and the average of the scenarios' means "
+             "with its bootstrap 95% interval (seeds resampled within each scenario); failure rate = model "
+             "replies without a valid action; latency = mission time charged per model decision; tokens per "
+             "model decision (new prompt tokens, completion tokens). **Bold**: the model's best cell; the "
+             "line under each table tests it against the runner-up.", ""]
+    for model, ranked in sorted(models.items()):
+        keys = ranked
+        summary = {k: _cell_summary(cells[k]) for k in keys}
+        title = _name(model[0]) + (f" [{model[1]}]" if show else "")
+        lines += [f"### {title}", "", "| strategy | mode | best [m] | avg [m] (95% CI) | captured | failure rate | "
+                  "latency [ms] | new prompt tok/dec | completion tok/dec |", "|---|---|---|---|---|---|---|---|---|"]
+        for k in sorted(keys, key=lambda k: (k[1], ("free", "text", "constrained").index(k[2]) if k[2] in ("free", "text", "constrained") else 9)):
+            m = summary[k]
+            avg = f"{m['avg']:.1f} ({m['ci'][0]:.1f}-{m['ci'][1]:.1f})"
+            if k == ranked[0]:
+                avg = f"**{avg}**"
+            part = "" if m["scenarios"] == n_sc else f" ({m['scenarios']} of {n_sc} scenarios)"
+            lines.append(f"| {k[1]}{part} | {k[2]} | {m['best']:.1f} | {avg} | {m['captured']}/{m['episodes']} | "
+                         f"{_fmt(m['failure_rate'], 'failure_rate')} | {m['charged']:.0f} | "
+                         f"{m['prompt_new']:.0f} | {m['completion']:.1f} |")
+        if len(ranked) > 1:
+            a, b = ranked[0], ranked[1]
+            c = compare({sc: cells[a][sc]["values"] for sc in cells[a]}, {sc: cells[b][sc]["values"] for sc in cells[b]})
+            verdict = "significant" if c.significant else "not significant at the 5% level"
+            lines += ["", f"Best: {a[1]} {a[2]}; minus the runner-up ({b[1]} {b[2]}) [m]: "
+                          f"{_diff(c).strip('*')}, {verdict}."]
+        lines.append("")
+    return lines
+
+
+def _grammar_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """What the grammar changes, per model and strategy: free text against text-then-call against the
+    call alone, in failures, control (average CA) and latency."""
+    from agent.compare.stats import compare
+
+    cells = _cells(tables)
+    by: dict[tuple[str, str, str], dict[str, Cell]] = defaultdict(dict)
+    for key in cells:
+        if key[1] != "-":
+            by[(key[0], key[3], key[1])][key[2]] = key
+    pairs = [("free", "text"), ("text", "constrained"), ("free", "constrained")]
+    rows = []
+    show = _several_profiles(tables)
+    for (subject, profile, strategy), modes in sorted(by.items()):
+        if len(modes) < 2:
+            continue
+        summary = {m: _cell_summary(cells[k]) for m, k in modes.items()}
+        cols = []
+        for mode in ("free", "text", "constrained"):
+            m = summary.get(mode)
+            cols.append("-" if m is None else f"{m['avg']:.1f} / {_fmt(m['failure_rate'], 'failure_rate')} / "
+                                               f"{m['charged']:.0f}")
+        for a, b in pairs:
+            if a in modes and b in modes:
+                ka, kb = modes[a], modes[b]
+                shared = [sc for sc in cells[ka] if sc in cells[kb]]
+                cols.append(_diff(compare({sc: cells[ka][sc]["values"] for sc in shared},
+                                          {sc: cells[kb][sc]["values"] for sc in shared})))
+            else:
+                cols.append("-")
+        name = _name(subject) + (f" [{profile}]" if show else "")
+        rows.append(f"| {name} | {strategy} | " + " | ".join(cols) + " |")
+    if not rows:
+        return []
+    return ["## What the grammar changes", "",
+            "Per model and strategy, each reply mode's average closest approach [m] / failure rate / charged "
+            "latency per model decision [ms]; then the differences of average closest approach between modes "
+            "(positive: the first mode ends farther away), with bootstrap 95% intervals and permutation p-values "
+            "(**bold**: significant at the 5% level). free: no grammar, the tolerant parser; text: a line of "
+            "free text, then the call the grammar keeps valid; constrained: the call alone.", "",
+            "| model | strategy | free | text | constrained | free - text | text - constrained | free - constrained |",
+            "|---|---|---|---|---|---|---|---|"] + rows + [""]
 
 
 def _power_section(tables: dict[str, list[dict[str, Any]]]) -> list[str]:
@@ -400,6 +531,7 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
              "prompt plus completion tokens per second of model time.", ""]
     for scenario, rows in tables.items():
         lines += [f"## {scenario.upper()}", ""] + _table(rows, _several_profiles(tables)) + _published_table(scenario) + [""]
+    lines += _paper_section(tables) + _grammar_section(tables)
     lines += _comparison_section(tables) + _power_section(tables) + _cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]

@@ -1,7 +1,7 @@
 """Intervals and tests for study tables: what a handful of seeds can and cannot say.
 
 - `mean_interval`: the mean with a bootstrap 95% interval over seeds (BCa, scipy), from a fixed
-  RNG seed so a report regenerates byte for byte.
+  RNG seed so a report regenerates byte for byte; or the mean over scenarios of their means.
 - `wilson_interval`: a rate (captures over episodes) with the Wilson score interval, which stays
   inside [0, 1] and is sensible at 0 of 10.
 - `compare`: the difference of two means, its bootstrap interval and a permutation test's
@@ -28,24 +28,31 @@ RNG_SEED = 20240601  # every resampling in a report starts here: reports are rep
 LEVEL = 0.95
 
 
-def mean_interval(values: Sequence[float], level: float = LEVEL, n_resamples: int = 9999,
-                  seed: int = RNG_SEED) -> tuple[float, float, float]:
-    """(mean, low, high): the BCa bootstrap interval of the mean; a single or constant sample has
-    no spread to resample, so its interval is the value itself."""
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
+def _mean_of_means(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean([x.mean(axis=axis) for x in samples], axis=0)
+
+
+def mean_interval(values: Sequence[float] | Mapping[str, Sequence[float]], level: float = LEVEL,
+                  n_resamples: int = 9999, seed: int = RNG_SEED) -> tuple[float, float, float]:
+    """(mean, low, high): the BCa bootstrap interval of the mean. Given {stratum: values}, the mean
+    of the strata's means, seeds resampled within each stratum. A sample with no spread has
+    nothing to resample, so its interval is the value itself."""
+    groups = [np.asarray(v, dtype=np.float64) for v in (values.values() if isinstance(values, Mapping) else [values])]
+    groups = [g for g in groups if g.size]
+    if not groups:
         return (math.nan, math.nan, math.nan)
-    m = float(x.mean())
-    if x.size == 1 or np.ptp(x) == 0:
+    m = float(_mean_of_means(*groups))
+    if all(g.size == 1 or np.ptp(g) == 0 for g in groups):
         return (m, m, m)
-    res = st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="BCa",
-                       vectorized=True, rng=np.random.default_rng(seed))
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    if not (math.isfinite(lo) and math.isfinite(hi)):  # BCa degenerates on near-constant data
-        res = st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="percentile",
-                           vectorized=True, rng=np.random.default_rng(seed))
-        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    return (m, lo, hi)
+    groups = [g if g.size > 1 else np.repeat(g, 2) for g in groups]  # a lone value resamples to itself
+    ci = None
+    for method in ("BCa", "percentile"):  # BCa degenerates on near-constant data
+        res = st.bootstrap(tuple(groups), _mean_of_means, confidence_level=level, n_resamples=n_resamples,
+                           method=method, vectorized=True, rng=np.random.default_rng(seed))
+        ci = (float(res.confidence_interval.low), float(res.confidence_interval.high))
+        if all(math.isfinite(c) for c in ci):
+            break
+    return (m, *ci)
 
 
 def wilson_interval(successes: int, n: int, level: float = LEVEL) -> tuple[float, float, float]:
