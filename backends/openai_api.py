@@ -73,6 +73,9 @@ class OpenAIBackend(Backend):
         return f"<OpenAIBackend {self.model_name!r} mode={self.mode} base_url={self.base_url!r}>"
 
     def _request(self, fmt: ActionFormat) -> dict[str, Any]:
+        if fmt.preamble_max_chars and self.mode in ("tools", "json_schema"):
+            raise BackendError(f"openai mode {self.mode!r} cannot put free text before the call; use mode 'grammar' "
+                               "(a llama.cpp server) or 'free'")
         if self.mode == "tools":
             return {"tools": [fmt.tool], "tool_choice": {"type": "function", "function": {"name": fmt.name}}}
         if self.mode == "json_schema":
