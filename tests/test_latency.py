@@ -9,7 +9,7 @@ import pytest
 import sim
 from agent import LLMOperator, run_episode
 from agent.compare.calibration import file_name, load_for
-from agent.latency import FEATURES, CostModel, features, fit, load
+from agent.latency import FEATURES, features, fit, load
 from agent.loop import check_latency, parse_latency
 from agent.transcript import read
 from backends import Decision

@@ -99,8 +99,10 @@ def _mode(backend: Any, mode: str) -> Iterator[None]:
         backend.mode = before
 
 
-def _thread_clock(threads: int) -> str:
-    return "thread_cpu" if threads == 1 else "wall"
+def _clock(threads: int, backend: str | None) -> str:
+    """What to fit: a local 1-thread model computes in the deciding thread, so its CPU time is its
+    latency without other processes' share of the machine; anything else is timed by the wall."""
+    return "thread_cpu" if threads == 1 and backend in ("llamacpp", "hf") else "wall"
 
 
 def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: str = "standard",
@@ -137,7 +139,8 @@ def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: st
                                     "forced_tokens": r.get("forced_tokens", 0),
                                     "wall_s": round(r["latency_s"], 6), "cpu_s": round(r.get("cpu_s") or 0.0, 6)})
     info = backend.describe() if hasattr(backend, "describe") else {}
-    return fit(samples, model=model, clock=_thread_clock(facts["threads"]), groups=[legs[s["leg"]].name for s in samples],
+    return fit(samples, model=model, clock=_clock(facts["threads"], info.get("backend")),
+               groups=[legs[s["leg"]].name for s in samples],
                profile=facts, machine=environment.describe(),
                meta={"workload": workload, "legs": [leg.name for leg in legs], "backend": info.get("backend"),
                      "sha256": info.get("sha256"), "load_average_before": list(load_before),

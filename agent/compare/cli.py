@@ -58,7 +58,8 @@ def _study(args: argparse.Namespace) -> Any:
 
 def _top_cells(study: Any, out: Any, n: int) -> Any:
     """The study cut to each model's `n` best cells in the results so far, and its baselines."""
-    from agent.compare.report import aggregate, ranked_cells
+    from agent.compare.cells import ranked_cells
+    from agent.compare.report import aggregate
     from agent.compare.store import ResultStore
     from agent.compare.study import StudyError
 

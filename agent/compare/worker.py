@@ -95,9 +95,12 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
     gib = float(jobs[0]["profile"]["memory_gib"])
     capped = gib > 0
     base: dict[str, Any] = {"worker_pid": os.getpid()}
-    # latency = "calibrated": the runner hands the stored cost model over inside the jobs
-    cost_data = [job.pop("cost_model", None) for job in jobs][0]
-    cost_error = [job.pop("cost_model_error", None) for job in jobs][0]
+    # latency = "calibrated": the runner hands the stored cost model over inside the jobs; the
+    # records keep only its identity
+    cost_data, cost_error = jobs[0].get("cost_model"), jobs[0].get("cost_model_error")
+    for job in jobs:
+        job.pop("cost_model", None)
+        job.pop("cost_model_error", None)
 
     def send(job: dict[str, Any], status: str, **fields: Any) -> None:
         queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
