@@ -53,6 +53,8 @@ def test_replay_prints_and_plots_a_finished_run(tmp_path, capsys):
     (["run", "--model", "no-such-model"], "no-such-model"),
     (["run", "--model", "/nowhere/mistral.gguf", "--backend", "llamacpp"], "/nowhere/mistral.gguf"),
     (["run", "--latency", "soon", "--policy", "naive"], "latency 'soon' is not valid"),
+    (["run", "--latency", "calibrated", "--cost-model", "results/calibration/smollm2-135m@onboard.json",
+      "--threads", "2"], "calibrated with threads=1, this run has 2"),
     (["replay", "/nowhere/transcript.jsonl"], "no transcript at /nowhere/transcript.jsonl"),
 ])
 def test_user_errors_print_one_line_naming_the_fix_and_exit_2(args, message):
@@ -84,3 +86,20 @@ def test_a_second_run_into_the_same_folder_keeps_the_first_runs_files(tmp_path):
     assert (out / "pe1_e1_i3_seed0" / "transcript.jsonl").read_text() == first
     assert (out / "pe1_e1_i3_seed0-2" / "transcript.jsonl").exists()
     assert len((out / "results.jsonl").read_text().splitlines()) == 2
+
+
+@pytest.mark.slow
+def test_calibrated_run_uses_the_cached_cost_model_and_reports_its_fit(tmp_path):
+    cache = tmp_path / "costs"
+    cache.mkdir()
+    committed = ROOT / "results/calibration/smollm2-135m@onboard.json"
+    (cache / "smollm2-135m@llamacpp-1t-2048ctx.json").write_text(committed.read_text())
+    out = tmp_path / "run"
+    proc = agent("run", "--latency", "calibrated", "--threads", "1", "--n-ctx", "2048", "--timeout", "20",
+                 "--scenario", "pe1_e1_i3", "--out", str(out), "--quiet", env={"LSO_CALIBRATION_CACHE": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    assert "calibrating once" not in proc.stdout and "cost model: " in proc.stdout
+    assert "cost model vs measured latency: wall: median error" in proc.stdout
+    result = json.loads((out / "pe1_e1_i3_seed0" / "result.json").read_text())
+    assert result["info"]["latency"] == "calibrated" and result["charged_latency_total"] > 0
+    assert result["latency_fit"]["thread_cpu"]["n"] == result["decisions"] - result["fewshot_decisions"]
