@@ -16,12 +16,12 @@ from typing import Any
 import gymnasium
 
 # submodules as attributes (``sim.frames.body_axes``...); nothing here compiles until first use
-from sim import constants, evaders, frames, kepler, observation, predict, scenarios  # noqa: F401
+from sim import attitude, constants, evaders, frames, kepler, observation, predict, scenarios  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
 
 __all__ = [
     "make", "make_vec", "SCENARIOS", "Scenario", "GYM_IDS",
-    "constants", "evaders", "frames", "kepler", "observation", "predict", "scenarios",
+    "attitude", "constants", "evaders", "frames", "kepler", "observation", "predict", "scenarios",
 ]
 
 
@@ -30,8 +30,9 @@ def make(name: str, **options: Any) -> gymnasium.Env:
 
     Options: ``capture_dist`` (5.0 m, None disables), ``episode_timeout`` (240 s), ``evade_dist``
     (200 m), ``control_range`` (2,200 m), ``evader_throttle`` (None: E3 1.0, E4 0.2),
-    ``pursuer_propellant`` / ``evader_propellant`` (1,200 units), ``epoch_offset`` (0 s).
-    Unknown names raise ValueError listing the valid ones.
+    ``pursuer_propellant`` / ``evader_propellant`` (1,200 units), ``epoch_offset`` (0 s),
+    ``roll_deg`` (None: the scenario's body-frame roll, ``sim.scenarios.ROLL_DEG``; measured 37.0
+    deg in I3, modelled elsewhere). Unknown names raise ValueError listing the valid ones.
     """
     from sim.pursuit_evasion import PursuitEvasionEnv
 

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from sim import constants as C
 from sim._jit import njit
 from sim.evaders import E2, E3, E4, SEGMENT_FIELDS, draw_e2_segments, evader_flow, evader_force
-from sim.frames import axes_scalar, ntw_scalar
+from sim.frames import axes_scalar, ntw_scalar, roll_pair
 from sim.kepler import kepler_scalar
 
 # ---- state row layout ---------------------------------------------------------------------------
@@ -68,7 +68,11 @@ H_PREV = 29  # last step size proposed by the integrator [s]
 PROP0_P = 30  # propellant at reset [kg], for fuel usage
 PROP0_E = 31
 E3_HOLD = 32  # E3 may not switch again before this mission time (one KSP physics tick after a switch)
-NSTATE = 33
+SA_D = 33  # closest approach as KSPDG samples it (at reset and at the end of every step): distance,
+SA_T = 34  # time, relative speed, pursuer fuel
+SA_V = 35
+SA_F = 36
+NSTATE = 37
 
 # ---- parameter vector layout --------------------------------------------------------------------
 P_MU = 0
@@ -91,11 +95,16 @@ P_ATOL_V = 16
 P_HMAX = 17
 P_KG_UNIT = 18
 P_DWELL = 19  # E3's shortest time between switches [s]
-NPARAM = 20
+P_COSG = 20  # body-frame roll g of every vessel with body-frame thrust (sim.frames): cos g, sin g
+P_SING = 21
+NPARAM = 22
 
 # ---- command vector: burn_vec x, y, z, duration, ref_frame, vec_type -----------------------------
 NCMD = 6
 # ---- info vector ---------------------------------------------------------------------------------
+# KSPDG's keys carry KSPDG's figures: the closest approach sampled when its get_info runs (once at
+# reset and at the end of every step). The minimum over the continuous trajectory (between step
+# boundaries too) has the same names with "_continuous" after "closest_approach".
 INFO_KEYS = (
     "closest_approach",
     "closest_approach_time",
@@ -104,8 +113,13 @@ INFO_KEYS = (
     "pursuer_fuel_usage",
     "evader_fuel_usage",
     "weighted_score",
+    "closest_approach_continuous",
+    "closest_approach_continuous_time",
+    "closest_approach_continuous_speed",
+    "closest_approach_continuous_pursuer_fuel_usage",
+    "weighted_score_continuous",
 )
-NINFO = 7
+NINFO = 12
 NOBS = 15
 
 EV_NONE = 0
@@ -160,8 +174,9 @@ def make_params(
     atol_vel: float = 1e-9,
     max_step: float = C.MAX_STEP_DURATION,
     evader_dwell: float = C.PHYSICS_TICK,
+    roll_deg: float = 37.0,
 ) -> NDArray[np.float64]:
-    """The parameter vector of an episode (vehicle, scenario options and integrator tolerances)."""
+    """The parameter vector of an episode (vehicle, scenario options, roll, integrator tolerances)."""
     p = np.zeros(NPARAM)
     p[P_MU] = C.MU_KERBIN
     p[P_CAPTURE] = -1.0 if capture_dist is None else capture_dist
@@ -180,6 +195,7 @@ def make_params(
     p[P_HMAX] = max_step
     p[P_KG_UNIT] = C.KG_PER_UNIT
     p[P_DWELL] = evader_dwell
+    p[P_COSG], p[P_SING] = roll_pair(roll_deg)
     return p
 
 
@@ -238,7 +254,7 @@ def _rhs(tau: float, WS: NDArray, src: int, dst: int, P: NDArray) -> None:
             apy += k * dy
             apz += k * dz
         else:
-            a = axes_scalar(rpx, rpy, rpz, vpx, vpy, vpz, dx, dy, dz)
+            a = axes_scalar(rpx, rpy, rpz, vpx, vpy, vpz, dx, dy, dz, P[P_COSG], P[P_SING])
             apx += ff * a[0] + fr * a[3] + fd * a[6]
             apy += ff * a[1] + fr * a[4] + fd * a[7]
             apz += ff * a[2] + fr * a[5] + fd * a[8]
@@ -246,7 +262,7 @@ def _rhs(tau: float, WS: NDArray, src: int, dst: int, P: NDArray) -> None:
         f = evader_force(
             int(WS[W_X, X_POL]), rex, rey, rez, vex, vey, vez,
             WS[W_X, X_ETF], WS[W_X, X_ETR], WS[W_X, X_ETU], WS[W_X, X_ETHR],
-            P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD],
+            P[P_FF], P[P_FB], P[P_FR], P[P_FL], P[P_FU], P[P_FD], P[P_COSG], P[P_SING],
         )
         im = 1.0 / (WS[W_X, X_ME0] - WS[W_X, X_MDE] * tau)
         aex += f[0] * im
@@ -682,24 +698,45 @@ def _axis_throttle_force(t: float, f_pos: float, f_neg: float) -> float:
 
 
 @njit(inline="always")
+def _score(d: float, v: float, f: float, t: float) -> float:
+    """weighted_score (0.1 d)^2 + (0.5 v)^1.5 + (0.1 f)^1.25 + (0.01 t), powers via sqrt (cheaper than pow)."""
+    d = 0.1 * d
+    v = 0.5 * v
+    f = 0.1 * max(f, 0.0)
+    return d * d + v * math.sqrt(v) + f * math.sqrt(math.sqrt(f)) + 0.01 * t
+
+
+@njit(inline="always")
+def sample_metrics(S: NDArray) -> None:
+    """KSPDG's get_info: record the current distance if it beats the sampled closest approach."""
+    d = _dist(S)
+    if d < S[SA_D]:
+        S[SA_D] = d
+        S[SA_T] = S[T]
+        S[SA_V] = math.sqrt((S[VE] - S[VP]) ** 2 + (S[VE + 1] - S[VP + 1]) ** 2 + (S[VE + 2] - S[VP + 2]) ** 2)
+        S[SA_F] = S[PROP0_P] - S[PROP_P]
+
+
+@njit(inline="always")
 def write_outputs(S: NDArray, P: NDArray, obs: NDArray, info: NDArray) -> None:
-    """Fill the 15-float observation and the 7 info metrics (INFO_KEYS order) from a state row."""
+    """Fill the 15-float observation and the info metrics (INFO_KEYS order) from a state row."""
     obs[0] = S[T]
     obs[1] = P[P_DRY] + S[PROP_P]
     obs[2] = S[PROP_P] / P[P_KG_UNIT]
     for i in range(12):
         obs[3 + i] = S[1 + i]
-    info[0] = S[CA_D]
-    info[1] = S[CA_T]
-    info[2] = S[CA_V]
-    info[3] = S[CA_F]
+    info[0] = S[SA_D]
+    info[1] = S[SA_T]
+    info[2] = S[SA_V]
+    info[3] = S[SA_F]
     info[4] = S[PROP0_P] - S[PROP_P]
     info[5] = S[PROP0_E] - S[PROP_E]
-    # weighted_score (0.1 d)^2 + (0.5 v)^1.5 + (0.1 f)^1.25 + (0.01 t), powers via sqrt (cheaper than pow)
-    d = 0.1 * S[CA_D]
-    v = 0.5 * S[CA_V]
-    f = 0.1 * max(S[CA_F], 0.0)
-    info[6] = d * d + v * math.sqrt(v) + f * math.sqrt(math.sqrt(f)) + 0.01 * S[CA_T]
+    info[6] = _score(S[SA_D], S[SA_V], S[SA_F], S[SA_T])
+    info[7] = S[CA_D]
+    info[8] = S[CA_T]
+    info[9] = S[CA_V]
+    info[10] = S[CA_F]
+    info[11] = _score(S[CA_D], S[CA_V], S[CA_F], S[CA_T])
 
 
 @njit(inline="always")
@@ -717,7 +754,7 @@ def body_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float, f
             )
         a = axes_scalar(
             S[RP], S[RP + 1], S[RP + 2], S[VP], S[VP + 1], S[VP + 2],
-            S[RE] - S[RP], S[RE + 1] - S[RP + 1], S[RE + 2] - S[RP + 2],
+            S[RE] - S[RP], S[RE + 1] - S[RP + 1], S[RE + 2] - S[RP + 2], P[P_COSG], P[P_SING],
         )
         x, y, z = (
             a[0] * x + a[1] * y + a[2] * z,
@@ -746,6 +783,7 @@ def _step(S: NDArray, P: NDArray, cmd: NDArray, buf: NDArray, obs: NDArray, info
         _advance(S, P, WS, ff, fr, fd, mdot, t_end, buf)
         if S[DONE] == 0.0 and S[T] >= timeout - 1e-9:
             S[DONE] = 2.0
+        sample_metrics(S)
     write_outputs(S, P, obs, info)
 
 
@@ -791,6 +829,8 @@ def reset_env(S: NDArray, P: NDArray, y: NDArray, prop_p: float, prop_e: float, 
     S[CA_T] = 0.0
     S[CA_V] = math.sqrt((S[VE] - S[VP]) ** 2 + (S[VE + 1] - S[VP + 1]) ** 2 + (S[VE + 2] - S[VP + 2]) ** 2)
     S[CA_F] = 0.0
+    S[SA_D] = np.inf
+    sample_metrics(S)
     d = _dist(S)
     pol = int(P[P_POLICY])
     if P[P_CAPTURE] > 0.0 and d < P[P_CAPTURE]:

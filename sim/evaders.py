@@ -18,11 +18,13 @@
 
 Modelling choices: attitude is ideal (SAS holds the commanded direction exactly, no rotation
 dynamics), so E2's random attitude commands change nothing translational; they are still drawn so
-that the random stream matches the policy's structure. E2's body frame uses the same roll
-convention as the pursuer's (see ``sim.frames``) with the nose prograde: right is radially outward
-and up is the orbit normal on a circular orbit. All E2 randomness comes from the numpy
-``Generator`` seeded by ``reset(seed=...)``, five uniforms per burst, so one seed gives one episode,
-bit for bit.
+that the random stream matches the policy's structure. E2's body frame follows the simulator's one
+roll rule (``sim.frames``) with its nose prograde and the scenario's roll angle (the pursuer's):
+nobody has measured the evader's roll in KSP, so it gets the rule every other body-frame thrust in
+the scenario uses (docs/kspdg.md). With the nose prograde on a circular orbit, R is radially
+outward and N the orbit normal. E2's throttles are uniform over [-1, 1] on each axis and its right
+and up thrusts are equal, so the roll changes which way a given seed's bursts push, not how hard. All E2 randomness comes from the numpy ``Generator``
+seeded by ``reset(seed=...)``, five uniforms per burst, so one seed gives one episode, bit for bit.
 """
 
 from __future__ import annotations
@@ -85,14 +87,16 @@ def evader_force(
     rx: float, ry: float, rz: float, vx: float, vy: float, vz: float,
     tf: float, tr: float, tu: float, throttle: float,
     f_fwd: float, f_rev: float, f_right: float, f_left: float, f_up: float, f_down: float,
+    cos_roll: float, sin_roll: float,
 ) -> tuple[float, float, float]:
     """Inertial thrust force [N] of a thrusting evader at (r, v).
 
-    E2: throttle (tf, tr, tu) along its prograde-pointing body axes; E3: ``throttle`` along the orbit
-    normal; E4: ``throttle`` prograde. Callers only ask while the evader is thrusting.
+    E2: throttle (tf, tr, tu) along its prograde-pointing body axes, rolled by the scenario's roll
+    (cos_roll, sin_roll); E3: ``throttle`` along the orbit normal; E4: ``throttle`` prograde.
+    Callers only ask while the evader is thrusting.
     """
     if policy == E2:
-        a = axes_scalar(rx, ry, rz, vx, vy, vz, vx, vy, vz)
+        a = axes_scalar(rx, ry, rz, vx, vy, vz, vx, vy, vz, cos_roll, sin_roll)
         ff = _axis_force(tf, f_fwd, f_rev)
         fr = _axis_force(tr, f_right, f_left)
         fu = _axis_force(tu, f_up, f_down)

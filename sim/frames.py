@@ -1,19 +1,27 @@
-"""Reference frames: the pursuer's body axes (SAS target mode) and the NTW orbital frame.
+"""Reference frames: the body axes of a vessel holding an SAS direction (roll as KSP has it), NTW.
 
 Body frame (KSPDG's ``rhvbody``), rows forward / right / down, right-handed (forward x right = down):
 
-* **forward** is the unit vector from the pursuer to the evader: the pursuer holds SAS "target", so
-  its nose tracks the evader continuously, during burns too.
-* **Roll convention** (KSP leaves roll to wherever SAS happened to settle, so we pick one and keep
-  it): **down** is the component of *minus the pursuer's orbit normal* (-(r x v)/|r x v|)
-  perpendicular to forward. For equatorial counter-clockwise orbits (all the pe1 cases) "down" is
-  therefore "south", "up" is north, and for a target ahead along the track "right" points away
-  from Kerbin (radially outward).
-* **right** = down x forward completes the set.
-* Degenerate cases: if forward is within 1e-6 rad of the orbit normal, the roll reference becomes
-  nadir (-r/|r|); if the two vessels coincide (distance < 1 micrometre), forward falls back to the
-  pursuer's velocity direction (prograde); a zero velocity falls back to +x. The axes are thus
-  always an orthonormal, right-handed triad.
+* **forward** is where the nose points: for the pursuer the unit vector to the evader (it holds SAS
+  "target", so its nose tracks the evader continuously, during burns too); for the E2 evader its
+  velocity (SAS prograde).
+* **Roll**: KSP leaves the roll about the nose wherever the starting attitude and SAS's slew put it.
+  It is described by one angle ``g`` against a reference pair perpendicular to forward f:
+  ``R = unit(rhat - (rhat . f) f)`` (radially outward from Kerbin) and ``N = R x f`` (north for the
+  pe1 orbits, close to the orbit normal), with
+
+      down  =  cos(g) R + sin(g) N,        right = -sin(g) R + cos(g) N.
+
+  ``g`` is a per-scenario constant (``sim.scenarios.ROLL_DEG``; measured 37.0 degrees in real KSP
+  on PE1 I3; see docs/kspdg.md), held against (R, N) at every instant: the frame is a pure
+  function of the state, with nothing to carry between steps. (KSP keeps the roll by the smallest
+  rotation when the line of sight swings; over the logged KSP run the two rules differ by less
+  than 0.1 degree, see docs/kspdg.md.)
+* **Degenerate cases**: if the two vessels coincide (distance < 1 micrometre) forward falls back to
+  the velocity direction (prograde), and a zero velocity to +x; if forward is within 1e-6 rad of
+  the radial direction, R is taken from the velocity instead (and from the coordinate axis least
+  aligned with forward if that fails too). The axes are thus always an orthonormal, right-handed
+  triad.
 
 NTW frame (KSPDG ``ref_frame`` 2), rows N / T / W: T along the velocity, W along the orbit normal
 (r x v), N = T x W (radially outward on a circular orbit), as in Vallado section 3.3.3.
@@ -28,7 +36,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim._jit import njit
 
-__all__ = ["body_axes", "ntw_axes", "to_body", "from_body"]
+__all__ = ["DEFAULT_ROLL_DEG", "body_axes", "roll_pair", "roll_reference", "roll_angle", "ntw_axes", "to_body", "from_body"]
+
+#: Roll used where no scenario says otherwise: the value measured in real KSP on PE1 I3 (the paper's case).
+DEFAULT_ROLL_DEG: float = 37.0
 
 _COINCIDENT = 1e-6  # [m] below this separation forward is undefined
 _PARALLEL = 1e-6  # sine of the angle below which a roll reference counts as parallel to forward
@@ -36,13 +47,15 @@ _PARALLEL = 1e-6  # sine of the angle below which a roll reference counts as par
 
 @njit
 def axes_scalar(
-    rx: float, ry: float, rz: float, vx: float, vy: float, vz: float, fx: float, fy: float, fz: float
+    rx: float, ry: float, rz: float, vx: float, vy: float, vz: float, fx: float, fy: float, fz: float,
+    cg: float, sg: float,
 ) -> tuple[float, float, float, float, float, float, float, float, float]:
-    """Body axes of a vessel at (r, v) whose nose points along (fx, fy, fz) (any length).
+    """Body axes of a vessel at (r, v) whose nose points along (fx, fy, fz) (any length), rolled by
+    the angle g (given as cos g, sin g) against the (R, N) reference.
 
-    Returns forward, right, down as 9 floats. Shared by the pursuer (nose at the evader) and the
-    evader policies (nose prograde or orbit-normal), so every vessel uses the same roll convention.
-    (Written with few divisions and roots: it runs at every integrator stage.)
+    Returns forward, right, down as 9 floats. The one roll rule of the simulator: the pursuer (nose at
+    the evader), the E2 evader (nose prograde) and every frame conversion call it. (Written with few
+    divisions and roots: it runs at every integrator stage of a lateral burn.)
     """
     f2 = fx * fx + fy * fy + fz * fz
     if f2 < _COINCIDENT * _COINCIDENT:
@@ -54,45 +67,45 @@ def axes_scalar(
     fx *= k
     fy *= k
     fz *= k
-    # roll reference: minus the orbit normal h = r x v, made perpendicular to forward
-    hx = ry * vz - rz * vy
-    hy = rz * vx - rx * vz
-    hz = rx * vy - ry * vx
-    p = hx * fx + hy * fy + hz * fz
-    dx, dy, dz = p * fx - hx, p * fy - hy, p * fz - hz
-    d2 = dx * dx + dy * dy + dz * dz
-    if not d2 > _PARALLEL * _PARALLEL * (hx * hx + hy * hy + hz * hz):
-        # forward (nearly) along the orbit normal, or no orbit normal: nadir
-        p = -(rx * fx + ry * fy + rz * fz)
-        dx, dy, dz = -rx - p * fx, -ry - p * fy, -rz - p * fz
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > _PARALLEL * _PARALLEL * (rx * rx + ry * ry + rz * rz):
+    # R: the radial direction made perpendicular to forward
+    p = rx * fx + ry * fy + rz * fz
+    ax, ay, az = rx - p * fx, ry - p * fy, rz - p * fz
+    a2 = ax * ax + ay * ay + az * az
+    if not a2 > _PARALLEL * _PARALLEL * (rx * rx + ry * ry + rz * rz):
+        # forward (nearly) radial: take the velocity's perpendicular part instead
+        p = vx * fx + vy * fy + vz * fz
+        ax, ay, az = vx - p * fx, vy - p * fy, vz - p * fz
+        a2 = ax * ax + ay * ay + az * az
+        if not a2 > _PARALLEL * _PARALLEL * (vx * vx + vy * vy + vz * vz) or a2 == 0.0:
             # any perpendicular: the coordinate axis least aligned with forward
-            ax, ay, az = abs(fx), abs(fy), abs(fz)
-            if ax <= ay and ax <= az:
+            ux, uy, uz = abs(fx), abs(fy), abs(fz)
+            if ux <= uy and ux <= uz:
                 ux, uy, uz = 1.0, 0.0, 0.0
-            elif ay <= az:
+            elif uy <= uz:
                 ux, uy, uz = 0.0, 1.0, 0.0
             else:
                 ux, uy, uz = 0.0, 0.0, 1.0
             p = ux * fx + uy * fy + uz * fz
-            dx, dy, dz = ux - p * fx, uy - p * fy, uz - p * fz
-            d2 = dx * dx + dy * dy + dz * dz
-    k = 1.0 / math.sqrt(d2)
-    dx *= k
-    dy *= k
-    dz *= k
-    # right = down x forward
+            ax, ay, az = ux - p * fx, uy - p * fy, uz - p * fz
+            a2 = ax * ax + ay * ay + az * az
+    k = 1.0 / math.sqrt(a2)
+    ax *= k
+    ay *= k
+    az *= k
+    # N = R x f
+    nx = ay * fz - az * fy
+    ny = az * fx - ax * fz
+    nz = ax * fy - ay * fx
     return (
         fx,
         fy,
         fz,
-        dy * fz - dz * fy,
-        dz * fx - dx * fz,
-        dx * fy - dy * fx,
-        dx,
-        dy,
-        dz,
+        cg * nx - sg * ax,
+        cg * ny - sg * ay,
+        cg * nz - sg * az,
+        cg * ax + sg * nx,
+        cg * ay + sg * ny,
+        cg * az + sg * nz,
     )
 
 
@@ -112,11 +125,11 @@ def ntw_scalar(
 
 
 @njit
-def _body_axes_flat(rp: NDArray, vp: NDArray, re: NDArray, out: NDArray):
+def _body_axes_flat(rp: NDArray, vp: NDArray, re: NDArray, cg: float, sg: float, out: NDArray):
     for i in range(rp.shape[0]):
         a = axes_scalar(
             rp[i, 0], rp[i, 1], rp[i, 2], vp[i, 0], vp[i, 1], vp[i, 2],
-            re[i, 0] - rp[i, 0], re[i, 1] - rp[i, 1], re[i, 2] - rp[i, 2],
+            re[i, 0] - rp[i, 0], re[i, 1] - rp[i, 1], re[i, 2] - rp[i, 2], cg, sg,
         )
         for k in range(9):
             out[i, k // 3, k % 3] = a[k]
@@ -140,16 +153,43 @@ def flat3(*arrays: ArrayLike) -> tuple[tuple[int, ...], list[NDArray]]:
     return lead, [np.ascontiguousarray(np.broadcast_to(a, lead + (3,)).reshape(-1, 3)) for a in arrs]
 
 
-def body_axes(r_p: ArrayLike, v_p: ArrayLike, r_e: ArrayLike) -> NDArray[np.float64]:
+def roll_pair(roll_deg: float) -> tuple[float, float]:
+    """(cos g, sin g) of a roll angle in degrees, checked finite."""
+    g = float(roll_deg)
+    if not math.isfinite(g):
+        raise ValueError(f"roll_deg must be a finite angle in degrees, got {roll_deg!r}")
+    r = math.radians(g)
+    return math.cos(r), math.sin(r)
+
+
+def body_axes(r_p: ArrayLike, v_p: ArrayLike, r_e: ArrayLike, roll_deg: float = DEFAULT_ROLL_DEG) -> NDArray[np.float64]:
     """Pursuer body axes: a ``(..., 3, 3)`` array whose rows are forward, right, down (inertial).
 
     ``r_p``, ``v_p`` are the pursuer's position and velocity, ``r_e`` the evader's position (the SAS
-    target). See the module docstring for the roll convention and the degenerate cases.
+    target), ``roll_deg`` the scenario's roll (``env.unwrapped.roll_deg``; default: the value
+    measured on PE1 I3). See the module docstring for the roll rule and the degenerate cases.
     """
+    cg, sg = roll_pair(roll_deg)
     lead, (rp, vp, re) = flat3(r_p, v_p, r_e)
     out = np.empty((rp.shape[0], 3, 3))
-    _body_axes_flat(rp, vp, re, out)
+    _body_axes_flat(rp, vp, re, cg, sg, out)
     return out.reshape(lead + (3, 3))
+
+
+def roll_reference(r: ArrayLike, forward: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The (R, N) pair the roll is measured against: R the radial direction made perpendicular to
+    ``forward``, N = R x forward (shapes ``(..., 3)``; ``forward`` need not be a unit vector)."""
+    ax = body_axes(r, np.zeros(3), np.asarray(r, dtype=np.float64) + np.asarray(forward, dtype=np.float64), 0.0)
+    return ax[..., 2, :], ax[..., 1, :]  # at g = 0, down is R and right is N
+
+
+def roll_angle(axes: ArrayLike, r: ArrayLike) -> float | NDArray[np.float64]:
+    """The roll g [degrees, in (-180, 180]] of body axes (rows forward, right, down) at position r:
+    the angle of "down" in the (R, N) reference. Inverse of the ``roll_deg`` of :func:`body_axes`."""
+    a = np.asarray(axes, dtype=np.float64)
+    R, N = roll_reference(r, a[..., 0, :])
+    g = np.degrees(np.arctan2(np.sum(a[..., 2, :] * N, axis=-1), np.sum(a[..., 2, :] * R, axis=-1)))
+    return float(g) if g.ndim == 0 else g
 
 
 def ntw_axes(r: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:

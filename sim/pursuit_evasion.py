@@ -19,9 +19,21 @@ rebuilt so it runs without the game: headless, faster than real time and batched
   throttle (0.5, 0.2, 0.3) burns 6000 N / 2353.6 m/s = 2.549 kg/s = 0.637 units/s. Mass falls as
   propellant burns (acceleration = F/m); thrust stops the instant the tank is empty.
 * **Attitude**: the pursuer holds SAS target mode, so its nose (forward) points at the evader at
-  every instant, during burns too; the body frame is right-handed (forward, right, down) with the
-  roll convention documented in ``sim.frames`` (down = minus the orbit normal, made perpendicular
-  to forward).
+  every instant, during burns too; the body frame is right-handed (forward, right, down), rolled
+  about the nose by the scenario's angle g against the (R, N) reference of ``sim.frames`` (R
+  radially outward, N = R x forward): down = cos g R + sin g N, right = -sin g R + cos g N. The
+  E2 evader's body frame (nose prograde) follows the same rule and angle. The roll per initial
+  orbits (``sim.scenarios.ROLL_DEG``, ``env.roll_deg``):
+
+  - I3: **37.0 deg, measured** in real KSP (+-0.1 deg over 35 burn intervals of a logged run);
+  - I1: 57.5 deg, I2: 55.1 deg, I4: 32.8 deg, **modelled, not measured** (``sim.attitude``: the
+    saved starting attitude slewed to the target, calibrated on I3). Uncertainty: I1 about
+    +-35 deg, I4 about +-15 deg, I2 unknown (the nose turns almost 180 degrees at the start and
+    the path SAS takes decides the roll). Body-frame actions in these cases may push a different
+    way in KSP; ``roll_deg=`` sets a value of your own (e.g. measured with ``sim.fidelity``).
+
+  Only body-frame thrust depends on the roll: inertial and NTW actions are converted through it
+  and back, so they push the same way whatever it is (up to per-axis clipping).
 * **Integration**: coasting is exact Kepler propagation; burns use an adaptive Dormand-Prince 5(4)
   integrator (1e-6 m / 1e-9 m/s per step), so a 10 s full burn matches a 100x finer reference to far
   better than 1 cm (see ``sim.dynamics``).
@@ -54,10 +66,15 @@ velocity.
 The reward is 0 until the episode ends, then minus KSPDG's ``weighted_score`` of the closest
 approach: (0.1 d)^2 + (0.5 v)^1.5 + (0.1 f)^1.25 + (0.01 t), with d, v, f, t the closest-approach
 distance [m], relative speed [m/s], pursuer fuel used [kg] and mission time [s]. ``info`` carries
-``closest_approach``, ``closest_approach_time``, ``closest_approach_speed``,
-``closest_approach_pursuer_fuel_usage``, ``pursuer_fuel_usage``, ``evader_fuel_usage`` (kg) and
-``weighted_score``. The closest approach is the minimum over the continuous trajectory, found
-between step boundaries too.
+KSPDG's keys with KSPDG's figures: ``closest_approach``, ``closest_approach_time``,
+``closest_approach_speed``, ``closest_approach_pursuer_fuel_usage`` and ``weighted_score`` are
+*sampled* as KSPDG's ``get_info`` samples them, once at reset and at the end of every ``step`` (so
+their resolution is the step length: at 50 m/s, 1 s steps can miss the true minimum by up to 25
+m); ``pursuer_fuel_usage`` and ``evader_fuel_usage`` (kg) are the totals so far. The minimum over
+the continuous trajectory, found between step boundaries too, is under
+``closest_approach_continuous``, ``closest_approach_continuous_time``,
+``closest_approach_continuous_speed``, ``closest_approach_continuous_pursuer_fuel_usage`` and
+``weighted_score_continuous``. The reward uses KSPDG's (sampled) score.
 
 ## Starting State
 
@@ -75,7 +92,8 @@ that would run past it is cut there. Stepping a finished episode raises ``ValueE
 
 ``sim.make("pe1_e3_i3", capture_dist=5.0, episode_timeout=240.0, evade_dist=200.0,
 control_range=2200.0, evader_throttle=None, pursuer_propellant=1200.0, evader_propellant=1200.0,
-epoch_offset=0.0)``; ``evader_throttle`` None means the scenario default (E3 1.0, E4 0.2).
+epoch_offset=0.0, roll_deg=None)``; ``evader_throttle`` None means the scenario default (E3 1.0, E4
+0.2), ``roll_deg`` None the scenario's roll (above).
 Also registered with Gymnasium as ``kspdg-sim/PE1_E{e}_I{i}-v0``.
 """
 
@@ -111,6 +129,7 @@ ENV_OPTIONS = (
     "pursuer_propellant",
     "evader_propellant",
     "epoch_offset",
+    "roll_deg",
     "render_mode",
 )
 RESET_OPTIONS = ("epoch_offset", "pursuer_state", "evader_state")
@@ -220,6 +239,7 @@ class ScenarioConfig:
         pursuer_propellant: float = C.PROPELLANT_UNITS,
         evader_propellant: float = C.PROPELLANT_UNITS,
         epoch_offset: float = 0.0,
+        roll_deg: float | None = None,
     ) -> None:
         self.scenario = scenario if isinstance(scenario, Scenario) else lookup(scenario)
         pol = self.scenario.evader_policy
@@ -236,6 +256,7 @@ class ScenarioConfig:
         self.pursuer_propellant = _positive("pursuer_propellant", pursuer_propellant, allow_zero=True)
         self.evader_propellant = _positive("evader_propellant", evader_propellant, allow_zero=True)
         self.epoch_offset = _number(epoch_offset, "epoch_offset")
+        self.roll_deg = self.scenario.roll_deg if roll_deg is None else _number(roll_deg, "roll_deg")
         self.params = D.make_params(
             pol,
             capture_dist=self.capture_dist,
@@ -243,6 +264,7 @@ class ScenarioConfig:
             evade_dist=self.evade_dist,
             control_range=self.control_range,
             evader_throttle=self.evader_throttle,
+            roll_deg=self.roll_deg,
         )
         sp, se = self.scenario.pursuer, self.scenario.evader
         rp, vp = elements_to_state(*sp)
@@ -363,21 +385,17 @@ class PursuitEvasionEnv(gym.Env):
     # -- helpers ----------------------------------------------------------------------------
 
     def _make_info(self) -> dict[str, float]:
-        i = self._info
-        return {
-            "closest_approach": float(i[0]),
-            "closest_approach_time": float(i[1]),
-            "closest_approach_speed": float(i[2]),
-            "closest_approach_pursuer_fuel_usage": float(i[3]),
-            "pursuer_fuel_usage": float(i[4]),
-            "evader_fuel_usage": float(i[5]),
-            "weighted_score": float(i[6]),
-        }
+        return dict(zip(D.INFO_KEYS, map(float, self._info)))
 
     @property
     def state(self) -> NDArray[np.float64]:
         """A copy of the full internal state row (layout in ``sim.dynamics``), for tests and replays."""
         return self._state.copy()
+
+    @property
+    def roll_deg(self) -> float:
+        """The body-frame roll this env flies [deg] (the scenario's, or the ``roll_deg`` option)."""
+        return self.config.roll_deg
 
     @property
     def mission_time(self) -> float:

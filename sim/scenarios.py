@@ -1,7 +1,8 @@
 """The 16 KSPDG ``pe1`` scenarios: evader policy E1..E4 crossed with initial orbits I1..I4.
 
 The elements are the ones in KSPDG's mission saves (``pe1_i{1..4}_init``), at the epoch where each
-episode's mission clock starts; see ``shared/reference/kspdg-pursuit-evasion.md``.
+episode's mission clock starts; ``ROLL_DEG`` is each case's body-frame roll (``sim.frames``). Sources:
+docs/kspdg.md.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-__all__ = ["Elements", "Scenario", "INITIAL_ORBITS", "EVADER_POLICIES", "SCENARIOS", "gym_id", "lookup"]
+__all__ = ["Elements", "Scenario", "INITIAL_ORBITS", "ROLL_DEG", "ROLL_UNCERTAINTY", "EVADER_POLICIES", "SCENARIOS",
+           "gym_id", "lookup"]
 
 
 class Elements(NamedTuple):
@@ -47,6 +49,20 @@ INITIAL_ORBITS: dict[int, tuple[Elements, Elements, str]] = {
     ),
 }
 
+#: Body-frame roll g [deg] per initial-orbit case, against the (R, N) reference of ``sim.frames``.
+#: I3 is measured in real KSP; I1, I2, I4 come from the model in ``sim.attitude`` (the saved
+#: starting attitude slewed to the target, calibrated on I3), which nothing has checked.
+ROLL_DEG: dict[int, float] = {1: 57.5, 2: 55.1, 3: 37.0, 4: 32.8}
+
+#: How far each value may be from the real one, in words (docs/kspdg.md has the reasoning).
+ROLL_UNCERTAINTY: dict[int, str] = {
+    1: "modelled, not measured: about +-35 deg (23.3 deg if SAS's extra roll turns with the slew's direction)",
+    2: "modelled, not measured: unknown (the nose turns 179.5 deg, north to almost south, and the axis SAS "
+       "turns about decides the roll)",
+    3: "measured in real KSP: 37.0 deg, +-0.1 over 35 burn intervals",
+    4: "modelled, not measured: about +-15 deg (21.6 deg if SAS's extra roll scales with its 31 deg slew)",
+}
+
 EVADER_POLICIES: dict[int, str] = {
     1: "passive: never manoeuvres",
     2: "random evasion inside the control range (SAS prograde, random throttle bursts)",
@@ -70,6 +86,11 @@ class Scenario:
     def gym_id(self) -> str:
         """The Gymnasium id this scenario is registered under."""
         return gym_id(self.name)
+
+    @property
+    def roll_deg(self) -> float:
+        """The body-frame roll of this scenario's vessels [deg] (``ROLL_DEG``; see ``sim.frames``)."""
+        return ROLL_DEG[self.initial_orbits]
 
     @property
     def kspdg_class(self) -> str:

@@ -279,6 +279,11 @@ class PursuitEvasionVectorEnv(VectorEnv):
         return out
 
     @property
+    def roll_deg(self) -> float:
+        """The body-frame roll every row flies [deg] (the scenario's, or the ``roll_deg`` option)."""
+        return self.config.roll_deg
+
+    @property
     def states(self) -> NDArray[np.float64]:
         """A copy of every row's internal state (layout in ``sim.dynamics``)."""
         return self._S.copy()

@@ -22,6 +22,11 @@ INFO_KEYS = {
     "pursuer_fuel_usage",
     "evader_fuel_usage",
     "weighted_score",
+    "closest_approach_continuous",
+    "closest_approach_continuous_time",
+    "closest_approach_continuous_speed",
+    "closest_approach_continuous_pursuer_fuel_usage",
+    "weighted_score_continuous",
 }
 
 
@@ -58,12 +63,14 @@ def run(env, policy, *, seed=0, options=None):
 # ---- reference integrator, written independently of sim.dynamics and sim.frames ----------------
 
 
-def _axes(rp, vp, re):
+def _axes(rp, vp, re, roll_deg=37.0):
+    """forward at the evader; down rolled roll_deg from radially-outward toward R x forward."""
     f = (re - rp) / np.linalg.norm(re - rp)
-    h = np.cross(rp, vp)
-    down = -h / np.linalg.norm(h)
-    down = down - np.dot(down, f) * f
-    down /= np.linalg.norm(down)
+    R = rp - np.dot(rp, f) * f
+    R /= np.linalg.norm(R)
+    N = np.cross(R, f)
+    g = np.radians(roll_deg)
+    down = np.cos(g) * R + np.sin(g) * N
     return f, np.cross(down, f), down
 
 
@@ -192,7 +199,7 @@ def test_ten_second_full_burn_matches_a_100x_finer_reference(setup, throttle):
     assert np.linalg.norm(o1[6:9] - ref[3:6]) < 1e-6
     assert np.linalg.norm(o1[9:12] - ref[6:9]) < 1e-6
     if setup == "close":
-        assert info["closest_approach"] < 5.0  # it really flew past the evader during the burn
+        assert info["closest_approach_continuous"] < 5.0  # it really flew past the evader during the burn
 
 
 def test_burn_split_into_steps_is_the_same_trajectory():
@@ -247,15 +254,15 @@ def test_closest_approach_found_between_step_boundaries_on_a_coast():
     info = infos[-1]
     boundary_min = min(dist(o) for o in obs)
     # brute force on a 1 ms grid around the minimum with exact Kepler states
-    t = np.arange(info["closest_approach_time"] - 1.0, info["closest_approach_time"] + 1.0, 1e-3)
+    t = np.arange(info["closest_approach_continuous_time"] - 1.0, info["closest_approach_continuous_time"] + 1.0, 1e-3)
     rp, _ = propagate(obs[0, 3:6], obs[0, 6:9], t)
     re, _ = propagate(obs[0, 9:12], obs[0, 12:15], t)
     d = np.linalg.norm(re - rp, axis=1)
-    assert info["closest_approach"] == pytest.approx(999.5375, abs=1e-3)
-    assert info["closest_approach"] <= d.min() + 1e-9
-    assert d.min() - info["closest_approach"] < 1e-6
-    assert info["closest_approach_time"] == pytest.approx(t[d.argmin()], abs=2e-3)
-    assert boundary_min - info["closest_approach"] > 5.0  # the boundaries alone would miss ~7 m
+    assert info["closest_approach_continuous"] == pytest.approx(999.5375, abs=1e-3)
+    assert info["closest_approach_continuous"] <= d.min() + 1e-9
+    assert d.min() - info["closest_approach_continuous"] < 1e-6
+    assert info["closest_approach_continuous_time"] == pytest.approx(t[d.argmin()], abs=2e-3)
+    assert boundary_min - info["closest_approach_continuous"] > 5.0  # the boundaries alone would miss ~7 m
 
 
 def test_closest_approach_during_burns_does_not_depend_on_the_step_length():
@@ -263,14 +270,53 @@ def test_closest_approach_during_burns_does_not_depend_on_the_step_length():
     _, infos_c, *_ = run(coarse, lambda o: [1.0, 0.0, 0.0, 1.0])
     obs_f, infos_f, *_ = run(fine, lambda o: [1.0, 0.0, 0.0, 0.1])
     c, f = infos_c[-1], infos_f[-1]
-    assert c["closest_approach"] == pytest.approx(f["closest_approach"], abs=1e-5)
-    assert c["closest_approach_time"] == pytest.approx(f["closest_approach_time"], abs=1e-4)
-    assert c["closest_approach_speed"] == pytest.approx(f["closest_approach_speed"], abs=1e-5)
-    assert c["closest_approach_pursuer_fuel_usage"] == pytest.approx(
-        FLOW_FULL_FORWARD * c["closest_approach_time"], rel=1e-9
+    assert c["closest_approach_continuous"] == pytest.approx(f["closest_approach_continuous"], abs=1e-5)
+    assert c["closest_approach_continuous_time"] == pytest.approx(f["closest_approach_continuous_time"], abs=1e-4)
+    assert c["closest_approach_continuous_speed"] == pytest.approx(f["closest_approach_continuous_speed"], abs=1e-5)
+    assert c["closest_approach_continuous_pursuer_fuel_usage"] == pytest.approx(
+        FLOW_FULL_FORWARD * c["closest_approach_continuous_time"], rel=1e-9
     )
     # even 0.1 s boundaries sit above the continuous minimum
-    assert min(dist(o) for o in obs_f) >= f["closest_approach"]
+    assert min(dist(o) for o in obs_f) >= f["closest_approach_continuous"]
+
+
+def test_kspdg_keys_carry_the_closest_approach_sampled_at_reset_and_step_ends():
+    # KSPDG's get_info looks at the distance only when it runs: once at reset, then at the end of
+    # every step. Same trajectory, two step lengths: the continuous minimum agrees, the samples differ.
+    def fly(step):
+        env = sim.make("pe1_e1_i4")
+        obs, infos, *_ = run(env, lambda o: [0.0, 0.0, 0.0, step])
+        return obs, infos[-1]
+
+    obs10, i10 = fly(10.0)
+    obs1, i1 = fly(1.0)
+    assert i10["closest_approach_continuous"] == pytest.approx(i1["closest_approach_continuous"], abs=1e-6)
+    for obs, info in ((obs10, i10), (obs1, i1)):
+        d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
+        k = int(d.argmin())
+        assert info["closest_approach"] == d[k] and info["closest_approach_time"] == obs[k, O.TIME]
+        assert info["closest_approach_speed"] == pytest.approx(rel_speed(obs[k]), rel=1e-12)
+        assert info["closest_approach"] >= info["closest_approach_continuous"]
+        s = info
+        assert s["weighted_score"] == pytest.approx((0.1 * s["closest_approach"]) ** 2 + (0.5 * s["closest_approach_speed"]) ** 1.5
+                                                    + 0.01 * s["closest_approach_time"])
+    assert i10["closest_approach"] - i10["closest_approach_continuous"] > 5.0  # 10 s samples miss ~7 m
+    assert i1["closest_approach"] - i1["closest_approach_continuous"] < 0.1
+
+
+def test_sampled_fuel_and_reward_are_kspdgs():
+    env = sim.make("pe1_e1_i3")
+    env.reset()
+    total = 0.0
+    while True:
+        o, r, term, trunc, info = env.step([1.0, 0.0, 0.0, 5.0])
+        if term or trunc:
+            break
+    # fuel at the sampled closest approach: what had burnt by that step's end, as KSPDG's mass difference
+    assert info["closest_approach_pursuer_fuel_usage"] == pytest.approx(
+        FLOW_FULL_FORWARD * min(info["closest_approach_time"], info["pursuer_fuel_usage"] / FLOW_FULL_FORWARD), rel=1e-9)
+    assert info["closest_approach_time"] % 5.0 == pytest.approx(0.0, abs=1e-9)
+    assert r == -info["weighted_score"] and info["weighted_score"] >= info["weighted_score_continuous"]
 
 
 # ---- fuel -------------------------------------------------------------------------------------------
@@ -355,7 +401,7 @@ def test_frame_conversion_happens_once_at_step_start():
     a, b = _pair("pe1_e1_i1")
     o = a.reset()[0]
     vec = np.array([0.3, -0.6, 0.2])
-    body = to_body(vec, body_axes(o[3:6], o[6:9], o[9:12]))
+    body = to_body(vec, body_axes(o[3:6], o[6:9], o[9:12], a.roll_deg))  # I1: the modelled 57.5 deg
     oa, *_ = a.step({"burn_vec": [*vec, 8.0], "ref_frame": 1, "vec_type": 0})
     ob, *_ = b.step([*body, 8.0])
     np.testing.assert_allclose(oa, ob, rtol=0, atol=1e-9)
@@ -471,8 +517,10 @@ def test_e3_fires_only_inside_200_m():
             h = np.cross(p[9:12], p[12:15])
             assert abs(np.dot(dv / np.linalg.norm(dv), h / np.linalg.norm(h))) > 0.999
     assert entered and inside_steps > 5
-    # it got away: the pursuer never captured it, closest approach ~31.8 m
-    assert info["closest_approach"] == pytest.approx(31.78, abs=0.05)
+    # it got away: the pursuer never captured it, closest approach ~37.3 m (the controller's
+    # newtons saturate per body axis, so this figure depends on the roll: 31.8 m at the old frame)
+    assert info["closest_approach_continuous"] == pytest.approx(37.33, abs=0.05)
+    assert info["closest_approach"] >= info["closest_approach_continuous"]
     assert info["evader_fuel_usage"] > 100.0
 
 
