@@ -38,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--latency", default="measured", help="measured | FIXED_MS | none: mission time charged per decision")
     run.add_argument("--interval", type=float, default=5.0, help="seconds between decisions (default %(default)s)")
     run.add_argument("--burn", type=float, default=None, help="longest a command fires, seconds (default: until the next)")
+    run.add_argument("--action-duration", type=float, default=None,
+                     help="seconds each KSPDG step holds a command (burn_vec[3]); KSPDG samples its closest approach "
+                          "at every step end (default 0.4, the paper's agent)")
     run.add_argument("--on-failure", choices=["coast", "hold"], default="coast")
     run.add_argument("--threads", type=int, help="CPU threads for a local model")
     run.add_argument("--n-ctx", type=int, help="context length for a local model")
@@ -145,6 +148,9 @@ def _run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     con = console()
     results = []
+    from agent.loop import DEFAULT_ACTION_DURATION
+
+    duration = DEFAULT_ACTION_DURATION if args.action_duration is None else args.action_duration
     for i in range(args.episodes):
         seed = args.seed + i
         folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
@@ -153,14 +159,15 @@ def _run(args: argparse.Namespace) -> int:
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                  latency=args.latency, on_failure=args.on_failure, transcript=transcript,
-                                 scenario=args.scenario)
+                                 scenario=args.scenario, action_duration=duration)
         else:
             from rich.live import Live
 
             with Live(console=con, refresh_per_second=8, transient=False) as live:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                      latency=args.latency, on_failure=args.on_failure, transcript=transcript,
-                                     scenario=args.scenario, on_update=lambda u: live.update(status_line(u)))
+                                     scenario=args.scenario, on_update=lambda u: live.update(status_line(u)),
+                                     action_duration=duration)
         (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
         with open(out / "results.jsonl", "a") as f:
             f.write(tr.to_json_line(result.to_dict()))
@@ -208,8 +215,9 @@ def _replay(args: argparse.Namespace) -> int:
     con.print(table)
     result = next((r for r in records if r.get("type") == "result"), None)
     if result:
-        con.print({k: result[k] for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
-                                          "pursuer_fuel_usage", "weighted_score", "decisions", "failures")})
+        con.print({k: result.get(k) for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
+                                              "closest_approach_continuous", "pursuer_fuel_usage", "weighted_score",
+                                              "decisions", "failures")})
     else:
         con.print("[yellow]no result record: the run was cut short; decisions above are all it made[/]")
     paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}")

@@ -26,7 +26,7 @@ class Features:
     evader_velocity: np.ndarray
     relative: predict.RelativeState
     closest: predict.ClosestApproach
-    body_axes: np.ndarray  # rows: forward, right, down in the inertial frame
+    body_axes: np.ndarray  # rows: forward, right, down in the inertial frame, at the scenario's roll
 
     @property
     def u(self) -> np.ndarray:
@@ -50,13 +50,20 @@ class Features:
 
     @property
     def prograde_vessel(self) -> np.ndarray:
-        """Pursuer velocity relative to the evader in the CoT vessel frame (x right, y target, z up)."""
+        """Pursuer velocity relative to the evader in the CoT vessel frame (x right, y target, z up).
+
+        The paper's reading holds because the axes are the ones the body-frame actions push along:
+        x > 0 means the pursuer drifts right of the evader, so "left" (rt = -1) corrects it; z < 0
+        means it drifts down, so "up" corrects it."""
         body = frames.to_body(self.v_rel_paper, self.body_axes)
         return np.array([body[1], body[0], -body[2]])
 
 
-def observe(observation: np.ndarray, horizon: float = 300.0) -> Features:
-    """Derive every quantity a strategy or rule needs from a 15-float KSPDG observation."""
+def observe(observation: np.ndarray, horizon: float = 300.0, roll_deg: float = frames.DEFAULT_ROLL_DEG) -> Features:
+    """Derive every quantity a strategy or rule needs from a 15-float KSPDG observation.
+
+    ``roll_deg`` is the body frame's roll of the scenario flown (``env.unwrapped.roll_deg``); the
+    control loop hands it to the operator. The default is the value measured on PE1 I3."""
     obs = np.asarray(observation, dtype=float)
     r_p, v_p = obs[ob.PURSUER_POS], obs[ob.PURSUER_VEL]
     r_e, v_e = obs[ob.EVADER_POS], obs[ob.EVADER_VEL]
@@ -70,5 +77,5 @@ def observe(observation: np.ndarray, horizon: float = 300.0) -> Features:
         evader_velocity=v_e,
         relative=predict.relative_state(obs),
         closest=predict.closest_approach(r_p, v_p, r_e, v_e, horizon=horizon),
-        body_axes=frames.body_axes(r_p, v_p, r_e),
+        body_axes=frames.body_axes(r_p, v_p, r_e, roll_deg),
     )

@@ -6,11 +6,16 @@ With `kspdg` and `krpc` installed and KSP running, KSPDG's own runner flies it u
     from kspdg.agent_api.runner import AgentEnvRunner
     from agent.kspdg import LLMOperatorAgent
 
-    AgentEnvRunner(agent=LLMOperatorAgent(model="smollm2-135m"), env_cls=PE1_E3_I3_Env,
+    AgentEnvRunner(agent=LLMOperatorAgent(model="smollm2-135m", scenario="pe1_e3_i3"), env_cls=PE1_E3_I3_Env,
                    env_kwargs=None, runner_timeout=240).run()
 
-In the real game, the model's latency passes in the world by itself (KSP runs in real time), so
-there is nothing to charge; each answer is held for `burn` seconds, as the paper's agent held it.
+It flies as `agent.loop.run_episode` does: KSPDG's runner asks for an action at every step and
+re-sends the latest one; the agent decides every `interval` seconds of mission time, answers with
+an action held for `action_duration` seconds (so KSPDG's steps, and its closest-approach samples,
+come every `action_duration`), and returns None in between, which keeps the runner flying the
+latest answer. In the real game the model's latency passes in the world by itself (KSP runs in
+real time), so there is nothing to charge. `scenario` (or `roll_deg`) tells vessel-frame prompts
+and conversions the body frame's roll (`sim.frames`); the default is PE1 I3's measured 37.0 deg.
 KSPDG stays an optional import: without it the class still works under the same call pattern.
 """
 from __future__ import annotations
@@ -36,28 +41,53 @@ class LLMOperatorAgent(KSPDGBaseAgent):
     """KSPDG agent whose `get_action` asks an `agent` operator (model or baseline)."""
 
     def __init__(self, operator: Any = None, *, model: str | None = None, backend: str | None = None,
-                 strategy: str | None = None, burn: float = 5.0, on_failure: str = "coast",
-                 **options: Any) -> None:
+                 strategy: str | None = None, interval: float = 5.0, action_duration: float | None = None,
+                 burn: float | None = None, on_failure: str = "coast", scenario: str | None = None,
+                 roll_deg: float | None = None, **options: Any) -> None:
         super().__init__()
+        from agent.loop import DEFAULT_ACTION_DURATION
+        from sim.frames import DEFAULT_ROLL_DEG
+
         if operator is None:
             from agent.build import DEFAULT_STRATEGY, build_operator
 
             operator = build_operator(model=model, backend=backend, strategy=strategy or DEFAULT_STRATEGY, **options)
+        if roll_deg is None:
+            from sim.scenarios import lookup
+
+            roll_deg = lookup(scenario).roll_deg if scenario else DEFAULT_ROLL_DEG
+        self.roll_deg = float(roll_deg)
+        if hasattr(operator, "roll_deg"):
+            operator.roll_deg = self.roll_deg
         self.operator = operator
-        self.burn = float(burn)
+        self.interval = float(interval)
+        self.action_duration = float(DEFAULT_ACTION_DURATION if action_duration is None else action_duration)
+        self.burn = None if burn is None else float(burn)
         self.on_failure = on_failure
         self.decisions: list[Any] = []
         self._last: Any = None
+        self._next: float | None = None  # mission time of the next decision
+        self._fires_until: float | None = None  # when the latest command stops firing (burn limit)
         operator.reset()
 
-    def get_action(self, observation: Any) -> dict[str, Any]:
-        """KSPDG calls this with its 15-float observation list; returns a KSPDG action dict."""
+    def get_action(self, observation: Any) -> dict[str, Any] | None:
+        """KSPDG calls this with its 15-float observation list at every step; returns a KSPDG action
+        dict at a decision, a coast when the burn limit ends, and None (keep flying) otherwise."""
         from agent.operator import COAST
 
-        decision = self.operator.decide(np.asarray(observation, dtype=float))
+        obs = np.asarray(observation, dtype=float)
+        t = float(obs[0])
+        if self._next is not None and t < self._next - 1e-9:
+            if self._fires_until is not None and t >= self._fires_until:
+                self._fires_until = None
+                return COAST.kspdg_action(self.action_duration)
+            return None
+        decision = self.operator.decide(obs)
         self.decisions.append(decision)
         command = decision.command
         if command is None:
             command = self._last if (self.on_failure == "hold" and self._last is not None) else COAST
         self._last = command
-        return command.kspdg_action(self.burn)
+        self._next = t + self.interval
+        self._fires_until = None if self.burn is None else t + float(decision.latency_s) + self.burn
+        return command.kspdg_action(self.action_duration)

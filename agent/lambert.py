@@ -39,6 +39,7 @@ class LambertPolicy:
         self.burn_time, self.min_tof, self.max_tof, self.tof_step = burn_time, min_tof, max_tof, tof_step
         self.arrival_weight, self.loyalty, self.episode_timeout = arrival_weight, loyalty, episode_timeout
         self.izzo = _solver()
+        self.roll_deg = frames.DEFAULT_ROLL_DEG  # the scenario's, set by the control loop
         self._warm_up()
         self.reset()
 
@@ -97,7 +98,7 @@ class LambertPolicy:
             dv = np.zeros(3)
         else:
             dv, self.arrival = planned
-            axes = frames.body_axes(obs[ob.PURSUER_POS], obs[ob.PURSUER_VEL], obs[ob.EVADER_POS])
+            axes = frames.body_axes(obs[ob.PURSUER_POS], obs[ob.PURSUER_VEL], obs[ob.EVADER_POS], self.roll_deg)
             force_body = frames.to_body(dv * float(obs[ob.MASS]) / self.burn_time, axes)
             throttle = force_body / AXIS_THRUST
             peak = float(np.max(np.abs(throttle)))

@@ -29,15 +29,17 @@ def status_line(update: dict[str, Any]) -> Text:
 
 
 def results_table(results: Sequence[Any], title: str = "episode metrics") -> Table:
-    """One row per episode with KSPDG's metrics and the operator's costs."""
+    """One row per episode with KSPDG's metrics and the operator's costs. "KSPDG" columns are sampled
+    at the end of every step, as KSPDG's get_info samples them; "continuous" is the true minimum."""
     table = Table(title=title)
-    for col in ("scenario", "seed", "closest [m]", "at [s]", "speed [m/s]", "fuel [kg]", "score",
-                "decisions", "failed", "p50 latency [ms]", "tokens in/out"):
+    for col in ("scenario", "seed", "closest, KSPDG [m]", "at [s]", "speed [m/s]", "closest, continuous [m]",
+                "fuel [kg]", "score", "decisions", "failed", "p50 latency [ms]", "tokens in/out"):
         table.add_column(col, justify="right")
     for r in results:
         table.add_row(
             r.scenario, str(r.seed), f"{r.closest_approach:.1f}", f"{r.closest_approach_time:.1f}",
-            f"{r.closest_approach_speed:.2f}", f"{r.pursuer_fuel_usage:.1f}", f"{r.weighted_score:.1f}",
+            f"{r.closest_approach_speed:.2f}", f"{r.closest_approach_continuous:.1f}",
+            f"{r.pursuer_fuel_usage:.1f}", f"{r.weighted_score:.1f}",
             str(r.decisions), f"{r.failures} ({r.failure_rate:.0%})", f"{r.latency_p50 * 1000:.0f}",
             f"{r.prompt_tokens}/{r.completion_tokens}")
     return table

@@ -8,6 +8,18 @@ Timeline of one decision started at mission time t0 (the KSPDG agent's, made exp
    for at most `burn` seconds (None: no limit); a failed reply coasts or holds (`on_failure`);
 4. the next decision starts at t0 + `interval`, or at once if the answer came later than that.
 A slow model therefore flies stale commands for longer: that is the cost the comparison measures.
+
+Step granularity (`action_duration`): a command is flown as KSPDG's runner flies an agent's
+action, as a KSPDG action held for `action_duration` seconds and sent again step after step until
+a new one replaces it. That sets how often KSPDG would have sampled its metrics (the env's
+`closest_approach` is sampled at the end of every step) and how often an inertial throttle is
+converted to the body frame (once per step, as KSPDG does). The default, 0.4 s, is the duration
+the paper's agent gave its `apply_throttle` actions (its `perform_action` agents used 0.5 s). A
+step is cut short only where the loop changes command or takes the next decision's observation.
+
+The operator flies in the env's body frame: before each episode the loop sets the operator's
+`roll_deg` (where it has one) to the env's roll, so vessel-frame prompts and conversions use the
+axes the env's body-frame actions push along.
 """
 from __future__ import annotations
 
@@ -23,6 +35,7 @@ from agent.results import EpisodeResult, summarise
 from agent.transcript import TranscriptWriter
 
 MAX_STEP = 10.0  # KSPDG's longest burn per step
+DEFAULT_ACTION_DURATION = 0.4  # [s] burn_vec[3] of each step: the paper's agent's apply_throttle actions
 
 
 def parse_latency(latency: str | float | None) -> Callable[[OperatorDecision], float]:
@@ -41,10 +54,10 @@ def parse_latency(latency: str | float | None) -> Callable[[OperatorDecision], f
 
 
 class _Flight:
-    """Holds a command in the env over time, honouring the burn limit and KSPDG's 10 s step cap."""
+    """Holds a command in the env over time in steps of `step` seconds, honouring the burn limit."""
 
-    def __init__(self, env: Any, burn: float | None, on_step: Callable[[np.ndarray, Command], None]) -> None:
-        self.env, self.burn, self.on_step = env, burn, on_step
+    def __init__(self, env: Any, burn: float | None, step: float, on_step: Callable[[np.ndarray, Command], None]) -> None:
+        self.env, self.burn, self.step, self.on_step = env, burn, step, on_step
         self.command, self.age = COAST, 0.0
         self.done, self.info, self.obs = False, {}, None
         self.terminated = False
@@ -57,7 +70,7 @@ class _Flight:
         remaining = duration
         while remaining > 1e-9 and not self.done:
             firing = self.burn is None or self.age < self.burn - 1e-9
-            chunk = min(remaining, MAX_STEP)
+            chunk = min(remaining, self.step)
             if firing and self.burn is not None:
                 chunk = min(chunk, self.burn - self.age)
             command = self.command if firing else COAST
@@ -74,14 +87,18 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
                 burn: float | None = None, latency: str | float | None = "measured",
                 on_failure: str = "coast", transcript: str | TranscriptWriter | None = None,
                 on_update: Callable[[dict[str, Any]], None] | None = None,
-                scenario: str | None = None) -> EpisodeResult:
+                scenario: str | None = None, action_duration: float = DEFAULT_ACTION_DURATION) -> EpisodeResult:
     """Fly one episode to its end (capture or timeout) and return its metrics.
 
     Nothing a backend returns ends the episode early: a failed reply is a coast (or hold) and a
     counted failure. The transcript, if given, gets every decision the moment it is made.
+    `action_duration` is the length of each KSPDG step the commands are flown in (module doc).
     """
     if not (isinstance(interval, (int, float)) and math.isfinite(interval) and interval > 0):
         raise ValueError(f"interval {interval!r} must be a positive number of seconds")
+    if not (isinstance(action_duration, (int, float)) and 0 < action_duration <= MAX_STEP):
+        raise ValueError(f"action_duration {action_duration!r} must be seconds in (0, {MAX_STEP:g}], "
+                         f"the burn_vec[3] of each KSPDG step (default {DEFAULT_ACTION_DURATION})")
     if burn is not None and not (math.isfinite(burn) and burn > 0):
         raise ValueError(f"burn {burn!r} must be a positive number of seconds, or None for no limit")
     if on_failure not in ("coast", "hold"):
@@ -91,6 +108,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
     writer = TranscriptWriter(transcript) if isinstance(transcript, (str, bytes)) or hasattr(transcript, "__fspath__") else transcript
 
     wall_start = time.perf_counter()
+    roll = _fly_in_env_frame(operator, env)
     obs, info = env.reset(seed=seed)
     operator.reset()
     decisions: list[OperatorDecision] = []
@@ -105,11 +123,12 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
             on_update({"obs": o, "command": command, "latency": state["latency"], "decisions": len(decisions),
                        "failures": sum(d.command is None for d in decisions)})
 
-    flight = _Flight(env, burn, on_step)
+    flight = _Flight(env, burn, float(action_duration), on_step)
     flight.obs, flight.info = obs, info
     if writer:
         writer.write({"type": "header", "scenario": scenario, "seed": seed, "operator": operator.describe(),
-                      "interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure})
+                      "interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure,
+                      "action_duration": action_duration, "roll_deg": roll})
         writer.write({"type": "step", "t": float(obs[0]), "obs": obs, "throttle": [0.0, 0.0, 0.0], "ref_frame": 0})
     try:
         while not flight.done:
@@ -136,12 +155,20 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
             mission_time=float(flight.obs[0]), captured=flight.terminated, decisions=decisions,
             charged=charged, wall_time=time.perf_counter() - wall_start,
             extra={"interval": interval, "burn": burn, "latency": latency, "on_failure": on_failure,
-                   "complete": flight.done})
+                   "action_duration": action_duration, "roll_deg": roll, "complete": flight.done})
         if writer:
             writer.write({"type": "result", **result.to_dict()})
             if writer is not transcript:
                 writer.close()
     return result
+
+
+def _fly_in_env_frame(operator: Any, env: Any) -> float | None:
+    """Give the operator the env's body-frame roll (when both have one); returns it."""
+    roll = getattr(getattr(env, "unwrapped", env), "roll_deg", None)
+    if roll is not None and hasattr(operator, "roll_deg"):
+        operator.roll_deg = float(roll)
+    return None if roll is None else float(roll)
 
 
 def _scenario_name(env: Any) -> str:

@@ -3,6 +3,11 @@
 Every operator answers `decide(observation) -> OperatorDecision`; the control loop neither knows
 nor cares whether a model, a few-shot rule or a Lambert solver produced it, which is what lets the
 baselines share the episode loop, the transcripts and the comparison tables with the models.
+
+Operators that convert between the inertial and the body frame (the CoT prompt's vessel-frame
+prograde, Lambert's body throttles) read their `roll_deg` attribute: the body frame's roll of the
+scenario (`sim.frames`). `agent.loop.run_episode` sets it from the env before every episode; the
+KSPDG adapter takes it as an argument.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from agent.features import Features, observe
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
+from sim.frames import DEFAULT_ROLL_DEG
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
@@ -106,6 +112,7 @@ class LLMOperator:
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop
         self.max_turns = max_turns
         context = int(getattr(backend, "context_length", 4096) or 4096)
         # History beyond ~2k tokens buys small models nothing but attention time on a CPU.
@@ -135,7 +142,7 @@ class LLMOperator:
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         """Ask the model for the next throttle; a bad reply is a failed decision, never an error."""
-        features = observe(observation, self.horizon)
+        features = observe(observation, self.horizon, self.roll_deg)
         user = self.strategy.user_message(features, first=self._first)
         if self._pending_correction:
             user = self._pending_correction + "\n" + user

@@ -16,6 +16,7 @@ import numpy as np
 from agent.features import observe
 from agent.fewshot import FewShotSchedule
 from agent.operator import BODY, INERTIAL, Command, OperatorDecision
+from sim.frames import DEFAULT_ROLL_DEG
 
 
 class NaivePolicy:
@@ -42,6 +43,7 @@ class PredictivePolicy:
     def __init__(self, schedule: FewShotSchedule | None = None, horizon: float = 300.0) -> None:
         self.schedule = schedule or FewShotSchedule()
         self.horizon = horizon
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop (the rules do not use it)
 
     def reset(self) -> None:
         self.schedule.reset()
@@ -51,7 +53,7 @@ class PredictivePolicy:
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         start = time.perf_counter()
-        features = observe(observation, self.horizon)
+        features = observe(observation, self.horizon, self.roll_deg)
         self.schedule.check(features)
         rule = self.schedule.latest
         throttle = rule.throttle(features) if rule is not None else np.zeros(3)

@@ -16,7 +16,12 @@ from sim.dynamics import INFO_KEYS as METRICS  # KSPDG's metric names, as the si
 
 @dataclass
 class EpisodeResult:
-    """Metrics of one episode; latencies in seconds, fuel in kg, distances in metres."""
+    """Metrics of one episode; latencies in seconds, fuel in kg, distances in metres.
+
+    `closest_approach` (and its time, speed, fuel) and `weighted_score` are KSPDG's figures, sampled
+    at the end of every step the loop flew (its `action_duration`), which is what the published
+    results report; the `_continuous` ones are the minimum over the whole trajectory.
+    """
 
     scenario: str
     seed: int | None
@@ -28,6 +33,11 @@ class EpisodeResult:
     pursuer_fuel_usage: float
     evader_fuel_usage: float
     weighted_score: float
+    closest_approach_continuous: float
+    closest_approach_continuous_time: float
+    closest_approach_continuous_speed: float
+    closest_approach_continuous_pursuer_fuel_usage: float
+    weighted_score_continuous: float
     mission_time: float
     captured: bool
     decisions: int

@@ -46,26 +46,15 @@ def test_smollm2_flies_a_full_episode_with_no_failed_reply(smollm2, tmp_path):
 
 
 def test_the_operator_runs_unchanged_under_kspdgs_agent_interface(smollm2):
-    """KSPDG's AgentEnvRunner calls get_action(observation_list) and steps the env with the dict."""
-    agent = LLMOperatorAgent(LLMOperator(smollm2, "compact+fewshot"), burn=5.0)
-    env = sim.make("pe1_e1_i3")
-    obs, _ = env.reset(seed=0)
-    for _ in range(4):
-        action = agent.get_action(list(map(float, obs)))
-        assert set(action) == {"burn_vec", "ref_frame", "vec_type"} and action["burn_vec"][3] == 5.0
-        obs, _, term, trunc, info = env.step(action)
-        assert not (term or trunc)
+    """KSPDG's AgentEnvRunner calls get_action(observation_list) at every step and re-sends the
+    latest action; the agent answers every 5 s of mission time with 0.4 s actions."""
+    from test_agent_kspdg import fly_like_kspdgs_runner
+
+    agent = LLMOperatorAgent(LLMOperator(smollm2, "compact+fewshot"), scenario="pe1_e1_i3")
+    env = sim.make("pe1_e1_i3", episode_timeout=20.0)
+    sent, obs, info = fly_like_kspdgs_runner(agent, env)
+    assert len(agent.decisions) == 4 and len(sent) == 4  # t = 0, 5, 10, 15
+    assert all(set(a) == {"burn_vec", "ref_frame", "vec_type"} and a["burn_vec"][3] == 0.4 for a in sent)
     assert [d.source for d in agent.decisions][:1] == ["fewshot"]
     assert all(d.command is not None for d in agent.decisions)
     assert obs[2] < 1200.0  # it burnt propellant: the commands were flown
-
-
-def test_kspdg_agent_builds_its_own_operator_from_a_model_name():
-    agent = LLMOperatorAgent(policy="lambert")
-    env = sim.make("pe1_e1_i3")
-    obs, _ = env.reset(seed=0)
-    while True:
-        obs, _, term, trunc, info = env.step(agent.get_action(list(obs)))
-        if term or trunc:
-            break
-    assert info["closest_approach"] < 50.0  # Lambert-MPC, driven by KSPDG's call pattern

@@ -87,12 +87,16 @@ def test_latency_passes_in_the_world_while_the_previous_command_is_held(tmp_path
     assert all(d["charged_s"] == pytest.approx(2.0) for d in decisions)
     assert result.charged_latency_total == pytest.approx(2.0 * result.decisions)
     assert result.mission_time >= result.charged_latency_total
-    # The first 2 s pass coasting (nothing to hold yet), then the answer fires.
+    # The first 2 s pass coasting (nothing to hold yet), then the answer fires; every command is
+    # flown in KSPDG steps of the action duration (0.4 s), cut short only where the command changes.
     steps = [r for r in records if r["type"] == "step"]
-    assert steps[1]["t"] == pytest.approx(2.0) and steps[1]["throttle"] == [0.0, 0.0, 0.0]
-    assert steps[2]["throttle"] == [1.0, 0.0, 0.0]
+    t = np.array([r["t"] for r in steps])
+    assert np.diff(t).max() == pytest.approx(0.4) and np.diff(t).min() > 0.0
+    assert all(r["throttle"] == [0.0, 0.0, 0.0] for r in steps[1:] if r["t"] <= 2.0 + 1e-9)
+    assert np.isclose(t, 2.0).any() and steps[int(np.searchsorted(t, 2.0 + 1e-9))]["throttle"] == [1.0, 0.0, 0.0]
     # Later latency windows hold the previous answer.
-    assert steps[3]["t"] == pytest.approx(7.0) and steps[3]["throttle"] == [1.0, 0.0, 0.0]
+    assert all(r["throttle"] == [1.0, 0.0, 0.0] for r in steps if 5.0 < r["t"] <= 7.0 + 1e-9)
+    assert np.isclose(t, 7.0).any()
     # Decisions start every 5 s of mission time.
     assert [d["t"] for d in decisions[:4]] == pytest.approx([0.0, 5.0, 10.0, 15.0])
 
@@ -146,3 +150,39 @@ def test_latency_option_values(value, ok):
     else:
         with pytest.raises(ValueError, match="latency"):
             parse_latency(value)
+
+
+def test_commands_fly_in_kspdg_steps_of_the_action_duration_and_kspdgs_metric_is_sampled_there(tmp_path):
+    from agent.policies import PredictivePolicy
+
+    runs = {}
+    for duration in (0.4, 5.0):
+        path = tmp_path / f"{duration}.jsonl"
+        runs[duration] = run_episode(sim.make("pe1_e1_i3"), NaivePolicy(), seed=0, latency="none",
+                                     action_duration=duration, transcript=path)
+        t = np.array([r["t"] for r in read(path) if r["type"] == "step"])
+        assert np.diff(t).max() == pytest.approx(duration)
+        assert runs[duration].info["action_duration"] == duration and runs[duration].info["roll_deg"] == 37.0
+    fine, coarse = runs[0.4], runs[5.0]
+    # the naive pursuer flies the same trajectory either way (body-frame forward only) ...
+    assert fine.closest_approach_continuous == pytest.approx(coarse.closest_approach_continuous, abs=1e-6)
+    # ... but KSPDG, sampling at the end of each step, sees it 0.4 s or 5 s at a time (78 m/s at CA)
+    assert coarse.closest_approach - coarse.closest_approach_continuous > 5.0
+    assert 0.0 <= fine.closest_approach - fine.closest_approach_continuous < 1.0
+    with pytest.raises(ValueError, match="action_duration"):
+        run_episode(sim.make("pe1_e1_i3"), PredictivePolicy(), action_duration=12.0)
+
+
+def test_the_operator_flies_in_the_envs_body_frame():
+    class Records(NaivePolicy):
+        roll_deg = None
+
+        def decide(self, observation):
+            self.seen = self.roll_deg
+            return super().decide(observation)
+
+    op = Records()
+    run_episode(sim.make("pe1_e1_i1", episode_timeout=5.0), op, seed=0, latency="none")
+    assert op.seen == sim.make("pe1_e1_i1").roll_deg == 57.5
+    run_episode(sim.make("pe1_e1_i1", episode_timeout=5.0, roll_deg=12.0), op, seed=0, latency="none")
+    assert op.seen == 12.0

@@ -104,3 +104,49 @@ def test_strategy_names_round_trip(spec, name):
 def test_bad_strategy_specs_name_the_problem(spec, message):
     with pytest.raises(StrategyError, match=re.escape(message)):
         parse(spec)
+
+
+# ---- the CoT example's reading, in the frame the env's body-frame actions push along ---------------
+
+
+def _drifting(scenario):
+    """A pursuer 300 m behind the evader, falling back at 1 m/s and drifting 1.5 m/s outward and 2 m/s
+    north: every component of prograde has the sign of the paper's example (0.61, -0.77, -0.18) or
+    its opposite, depending on the frame."""
+    env = sim.make(scenario, capture_dist=None)
+    o, _ = env.reset()
+    re, ve = o[9:12], o[12:15]
+    t, r = ve / np.linalg.norm(ve), re / np.linalg.norm(re)
+    n = np.cross(r, t)
+    o, _ = env.reset(options={"pursuer_state": np.concatenate([re - 300 * t, ve - 1.0 * t + 1.5 * r + 2.0 * n])})
+    return env, o
+
+
+def _cot_reply(p):
+    """What the paper's Fig. 5 example does with each sign: x > 0 -> "left", z < 0 -> "up" (the
+    opposite direction to prograde on both), and "forward" (toward the target) for y < 0."""
+    from grammars.actions import DiscreteAction
+
+    return DiscreteAction(ft="forward", rt="left" if p[0] > 0 else "right", dt="up" if p[2] < 0 else "down")
+
+
+@pytest.mark.parametrize("scenario", ["pe1_e1_i3", "pe1_e1_i1", "pe1_e1_i4"])
+def test_the_cot_examples_reading_still_means_what_it_says(scenario):
+    """Prograde is the pursuer's velocity relative to the evader (KSP's prograde in target mode) in
+    the vessel frame x right, y toward the target, z up. The example's sentences talk about the
+    evader's motion; what they teach is to thrust against prograde's x and z and toward the
+    target, which cancels the sideways drift and closes in, in the frame the env's body-frame
+    actions push along. Read in the old frame (127 degrees off), the same rule makes it worse."""
+    from agent.operator import command_from_action
+
+    for roll_error, corrects in ((0.0, True), (127.0, False)):
+        env, o = _drifting(scenario)
+        before = observe(o, roll_deg=env.roll_deg).prograde_vessel
+        seen = observe(o, roll_deg=env.roll_deg + roll_error).prograde_vessel
+        assert seen[1] < 0  # y < 0, as in the example
+        o, *_ = env.step(command_from_action(_cot_reply(seen)).kspdg_action(1.0))
+        after = observe(o, roll_deg=env.roll_deg).prograde_vessel
+        drift_before, drift_after = np.hypot(before[0], before[2]), np.hypot(after[0], after[2])  # 2.5 m/s
+        # 1 s on both lateral axes is 0.85 m/s: the right reading takes most of it off the drift
+        assert (drift_after < drift_before - 0.5) == corrects, (drift_before, drift_after)
+        assert after[1] > before[1] + 1.0  # "forward" is toward the target either way (1.2 m/s in 1 s)

@@ -111,7 +111,8 @@ def test_small_study_end_to_end_report_has_every_column_with_real_values(tmp_pat
             cells = dict(zip(header, row))
             for col, cell in cells.items():
                 assert cell not in ("-", "", "nan"), f"{scenario} {row[1]}: column {col!r} is empty"
-            assert float(cells["avg [m]"]) > 0 and float(cells["latency p50 [ms]"]) > 10
+            assert float(cells["avg CA, KSPDG [m]"]) >= float(cells["avg CA, continuous [m]"]) > 0
+            assert float(cells["latency p50 [ms]"]) > 10
             assert cells["params"] == "135M" and float(cells["file [MB]"]) == pytest.approx(98.4, abs=0.1)
     assert "Published, not ours" in report and "328.2" in report
     for png in ("closest_vs_latency", "closest_vs_size", "distance_over_time", "latency_hist"):
@@ -138,3 +139,28 @@ def test_a_memory_cap_too_small_for_the_model_is_an_out_of_memory_row_and_the_st
     assert all("does not fit in 0.8 GiB" in r["error"] for r in model), [r["error"] for r in model]
     report = write_report(tmp_path).read_text()
     assert "out of memory" in report
+
+
+def test_report_columns_say_which_closest_approach_they_show_and_old_records_stay_honest(tmp_path):
+    from agent.compare.report import aggregate
+
+    study = build({"name": "metric", "baselines": ["naive"], "scenarios": ["pe1_e1_i3"], "seeds": 1,
+                   "profile": "exact", "profiles": {"exact": {"latency": "none"}}, "run": {"action_duration": 5.0}},
+                  "metric.toml")
+    records = list(run_study(study, tmp_path, workers=1).records().values())
+    res = records[0]["result"]
+    assert res["info"]["action_duration"] == 5.0
+    assert res["closest_approach"] - res["closest_approach_continuous"] > 5.0  # sampled every 5 s at 78 m/s
+    report = write_report(tmp_path).read_text()
+    header, row = _rows(report, "PE1_E1_I3")[:2]
+    cells = dict(zip(header, row))
+    assert float(cells["avg CA, KSPDG [m]"]) == pytest.approx(res["closest_approach"], abs=0.05)
+    assert float(cells["avg CA, continuous [m]"]) == pytest.approx(res["closest_approach_continuous"], abs=0.05)
+    assert "sampled at the end of every step the loop flew (5 s steps)" in report
+    # a record from before the sampled metric holds the continuous figure under closest_approach
+    old = json.loads(json.dumps(records[0]))
+    for k in [k for k in old["result"] if "_continuous" in k]:
+        del old["result"][k]
+    old["result"]["closest_approach"] = res["closest_approach_continuous"]
+    (row,) = aggregate([old])["pe1_e1_i3"]
+    assert row["avg"] is None and row["best"] is None and row["avg_continuous"] == pytest.approx(res["closest_approach_continuous"])

@@ -21,7 +21,8 @@ from agent.compare.store import ResultStore
 
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
-    ("best", "best [m]"), ("avg", "avg [m]"), ("std", "std [m]"), ("speed", "speed at CA [m/s]"),
+    ("best", "best CA, KSPDG [m]"), ("avg", "avg CA, KSPDG [m]"), ("std", "std [m]"),
+    ("avg_continuous", "avg CA, continuous [m]"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
     ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
     ("prompt_tokens", "prompt tok/dec"), ("completion_tokens", "completion tok/dec"),
@@ -84,13 +85,14 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
         row.update(_meta(ok[0] if ok else recs[-1]))
         if ok:
             res = [r["result"] for r in ok]
-            ca = np.array([r["closest_approach"] for r in res])
+            ca, cont = _closest(res)
             decisions = sum(r["decisions"] for r in res)
             asked = sum(r["decisions"] - r["fewshot_decisions"] for r in res)
             latency_total = sum(r["latency_mean"] * (r["decisions"] - r["fewshot_decisions"]) for r in res)
             new_tokens = sum(r["prompt_tokens"] - r["cached_tokens"] + r["completion_tokens"] for r in res)
             row.update(
                 best=float(ca.min()), avg=float(ca.mean()), std=float(ca.std(ddof=1)) if len(ca) > 1 else 0.0,
+                avg_continuous=float(cont.mean()),
                 speed=float(np.mean([r["closest_approach_speed"] for r in res])),
                 fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
                 score=float(np.mean([r["weighted_score"] for r in res])),
@@ -104,11 +106,21 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
                 latencies=[r["latency_p50"] for r in res],
             )
+            if np.isnan(ca).any():  # recorded before the sampled metric: only the continuous one is known
+                row.update(best=None, avg=None, std=None, speed=None, score=None)
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
                 for k in ("failure_rate", "prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
         out[scenario].append(row)
     return dict(out)
+
+
+def _closest(results: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """KSPDG's sampled and the continuous closest approach of each episode. Records made before the
+    simulator reported both hold the continuous figure under `closest_approach`: sampled is nan."""
+    sampled = [r["closest_approach"] if "closest_approach_continuous" in r else float("nan") for r in results]
+    cont = [r.get("closest_approach_continuous", r["closest_approach"]) for r in results]
+    return np.array(sampled, dtype=float), np.array(cont, dtype=float)
 
 
 def published_rows() -> list[dict[str, Any]]:
@@ -153,7 +165,8 @@ def _published_table(scenario: str | None) -> list[str]:
                      f"{_fmt(fr, 'failure_rate') if fr is not None else '-'} | {_fmt(lat, 'p50') if lat else '-'} |")
     if not lines:
         return []
-    return (["", "Published, not ours (measured in KSP with GPT-3.5 or by SpaceGym; a different simulator):", "",
+    return (["", "Published, not ours (measured in KSP with GPT-3.5 or by SpaceGym, KSPDG's sampled closest "
+             "approach; a different simulator):", "",
              "| method | source | best [m] | avg [m] | failure rate | mean latency [ms] |", "|---|---|---|---|---|---|"]
             + lines)
 
@@ -176,9 +189,12 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
              f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
              f"context {profile['n_ctx']}, latency {profile['latency']}). "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
-             "Closest approach (CA) in metres, over the continuous trajectory; latency per model decision; "
-             "failure rate = replies without a valid action over model decisions; tok/s = new prompt plus "
-             "completion tokens per second of model time.", ""]
+             "Closest approach (CA) in metres. \"KSPDG\" columns are KSPDG's figure: the distance sampled at the end "
+             f"of every step the loop flew ({_durations(records)}), as KSPDG's get_info samples it and as the "
+             "published rows report it; speed, score and fuel are taken at that sample. \"continuous\" is the "
+             "minimum over the whole trajectory, between steps too. Latency per model decision; failure rate = "
+             "replies without a valid action over model decisions; tok/s = new prompt plus completion tokens "
+             "per second of model time.", ""]
     for scenario, rows in tables.items():
         lines += [f"## {scenario.upper()}", ""] + _table(rows) + _published_table(scenario) + [""]
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
@@ -188,6 +204,14 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _durations(records: list[dict[str, Any]]) -> str:
+    """The action durations the study's episodes were flown with, in words."""
+    found = sorted({(r.get("result") or {}).get("info", {}).get("action_duration") for r in records} - {None})
+    if not found:
+        return "records from before the sampled metric: KSPDG columns unknown"
+    return " / ".join(f"{d:g} s" for d in found) + " steps"
 
 
 def _flat(rec: dict[str, Any]) -> dict[str, Any]:

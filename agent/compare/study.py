@@ -11,7 +11,7 @@ its results file already holds and a report can group rows without guessing.
     seeds = 5                      # or a list: [0, 1, 2]
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
     [env]                          # simulator options, e.g. episode_timeout = 240
-    [run]                          # interval, burn, mode, on_failure, max_tokens
+    [run]                          # interval, burn, action_duration, mode, on_failure, max_tokens
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
     "ground": {"threads": 0, "memory_gib": 0.0, "n_ctx": 4096, "latency": "measured"},
 }
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
-RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature"}
+RUN_KEYS = {"interval", "burn", "action_duration", "mode", "on_failure", "max_tokens", "temperature"}
 TOP_KEYS = {"name", "description", "models", "strategies", "baselines", "scenarios", "seeds", "profile",
             "profiles", "env", "run"}
 

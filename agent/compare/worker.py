@@ -108,7 +108,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
     try:
         limit_memory(gib)
         import sim
-        from agent.loop import run_episode
+        from agent.loop import DEFAULT_ACTION_DURATION, run_episode
 
         load_start = time.perf_counter()
         operator = _operator(jobs[0])
@@ -133,6 +133,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
             env = sim.make(job["scenario"], **job["env"])
             run = job["run"]
             result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
+                                 action_duration=float(run.get("action_duration", DEFAULT_ACTION_DURATION)),
                                  burn=run.get("burn"), latency=job["profile"]["latency"],
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
                                  scenario=job["scenario"])
