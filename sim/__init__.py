@@ -19,8 +19,12 @@ import gymnasium
 from sim import attitude, constants, evaders, frames, kepler, observation, predict, scenarios  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
 
+#: Bumped whenever the simulator's physics or metrics change, so results can say which made them.
+#: 2: the body frame rolled as measured in KSP, KSPDG's sampled closest approach (issue 8).
+SIMULATOR_REVISION = 2
+
 __all__ = [
-    "make", "make_vec", "SCENARIOS", "Scenario", "GYM_IDS",
+    "make", "make_vec", "SIMULATOR_REVISION", "SCENARIOS", "Scenario", "GYM_IDS",
     "attitude", "constants", "evaders", "frames", "kepler", "observation", "predict", "scenarios",
 ]
 

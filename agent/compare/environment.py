@@ -1,9 +1,11 @@
-"""What a result was measured on: package versions, CPU model, core count, date."""
+"""What a result was measured on: package versions, simulator revision and commit, CPU, cores, date."""
 from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import time
+from pathlib import Path
 from importlib import metadata
 from typing import Any
 
@@ -34,7 +36,25 @@ def versions() -> dict[str, str | None]:
     return out
 
 
+def commit() -> str | None:
+    """The source tree's git commit (with "+dirty" when it has uncommitted changes), or None."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
+                              text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
 def describe() -> dict[str, Any]:
     """The record stored beside every result."""
+    import sim
+
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions()}
+            "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions(),
+            "simulator_revision": sim.SIMULATOR_REVISION, "commit": commit()}

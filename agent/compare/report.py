@@ -200,7 +200,9 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
     pk = env.get("packages", {})
-    lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), ""]
+    lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), "",
+              f"Simulator revision {env.get('simulator_revision', '1 (before the measured roll and the sampled metric)')}, "
+              f"commit {env.get('commit') or 'not recorded'}.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
