@@ -5,7 +5,7 @@ STAMP := $(VENV)/.setup-stamp
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench fidelity clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,9 @@ test: setup
 
 bench: setup
 	$(PY) -m benchmarks
+
+fidelity: setup
+	$(PY) -m sim.fidelity
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -1,7 +1,7 @@
 """Physical constants of KSPDG's ``pe1`` group (Kerbin, the RCS vessel, the scoring weights).
 
-Every figure comes from ``shared/reference/kspdg-pursuit-evasion.md`` (read from KSPDG's source and
-mission saves); keeping them in one place lets the tests check them against the reference.
+Every figure comes from KSPDG's source and mission saves; docs/kspdg.md says which file gives each
+and how real KSP telemetry checks them. Keeping them in one place lets the tests check them.
 """
 
 from __future__ import annotations
