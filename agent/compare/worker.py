@@ -66,8 +66,9 @@ def _operator(job: dict[str, Any]) -> Any:
                           temperature=float(run.get("temperature", 0.0)))
 
 
-def distance_series(transcript: Path) -> dict[str, list[float]]:
-    """Mission time and distance at every step, so reports can plot without the transcripts."""
+def distance_series(transcript: Path, spacing: float = 1.0) -> dict[str, list[float]]:
+    """Mission time and distance about every `spacing` seconds of the steps (the closest and the last
+    step always kept), so reports can plot without the transcripts and records stay small."""
     import numpy as np
 
     from agent import transcript as tr
@@ -75,7 +76,12 @@ def distance_series(transcript: Path) -> dict[str, list[float]]:
 
     obs = steps_array(tr.read(transcript))
     d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
-    return {"t": [round(float(x), 2) for x in obs[:, 0]], "distance": [round(float(x), 2) for x in d]}
+    keep, last = [], -np.inf
+    for i, t in enumerate(obs[:, 0]):
+        if t - last >= spacing - 1e-9 or i == len(d) - 1 or i == int(d.argmin()):
+            keep.append(i)
+            last = t
+    return {"t": [round(float(obs[i, 0]), 2) for i in keep], "distance": [round(float(d[i]), 2) for i in keep]}
 
 
 def _loads_uncapped(job: dict[str, Any]) -> bool:
