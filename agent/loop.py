@@ -15,7 +15,8 @@ a new one replaces it. That sets how often KSPDG would have sampled its metrics 
 `closest_approach` is sampled at the end of every step) and how often an inertial throttle is
 converted to the body frame (once per step, as KSPDG does). The default, 0.4 s, is the duration
 the paper's agent gave its `apply_throttle` actions (its `perform_action` agents used 0.5 s). A
-step is cut short only where the loop changes command or takes the next decision's observation.
+step is cut short only where the loop changes command, a `burn` limit ends, or the next decision
+takes its observation.
 
 The operator flies in the env's body frame: before each episode the loop sets the operator's
 `roll_deg` (where it has one) to the env's roll, so vessel-frame prompts and conversions use the

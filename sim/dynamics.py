@@ -25,6 +25,9 @@ crosses the capture distance, E3's evade distance or E2's control range. At such
 step is cut, the state re-evaluated exactly there, and the episode ends or the evader switches
 (E3 then holds its new mode for one 0.02 s physics tick before it may switch back).
 
+Two closest approaches are kept: the continuous minimum above, and KSPDG's, which looks at the
+distance only at reset and at the end of each step (:func:`sample_metrics`, KSPDG's ``get_info``).
+
 E2's random bursts are drawn in Python from the episode's numpy Generator into a per-row buffer
 (:func:`ensure_e2_coverage`) before each step, so the compiled code never touches randomness.
 """
@@ -39,7 +42,7 @@ from numpy.typing import NDArray
 from sim import constants as C
 from sim._jit import njit
 from sim.evaders import E2, E3, E4, SEGMENT_FIELDS, draw_e2_segments, evader_flow, evader_force
-from sim.frames import axes_scalar, ntw_scalar, roll_pair
+from sim.frames import DEFAULT_ROLL_DEG, axes_scalar, ntw_scalar, roll_pair
 from sim.kepler import kepler_scalar
 
 # ---- state row layout ---------------------------------------------------------------------------
@@ -174,7 +177,7 @@ def make_params(
     atol_vel: float = 1e-9,
     max_step: float = C.MAX_STEP_DURATION,
     evader_dwell: float = C.PHYSICS_TICK,
-    roll_deg: float = 37.0,
+    roll_deg: float = DEFAULT_ROLL_DEG,
 ) -> NDArray[np.float64]:
     """The parameter vector of an episode (vehicle, scenario options, roll, integrator tolerances)."""
     p = np.zeros(NPARAM)
