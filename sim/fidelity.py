@@ -17,6 +17,7 @@ key was held, with the body-frame throttle of that step. Two facts of the log sh
   recognised by the size of the impulse (the correction that brings it closest to what the spent
   propellant bought), which does not depend on the roll under test.
 
+The method is written for keyboard logs like the committed one (each step one axis at +-1, or none).
 Per interval, the simulator starts from the logged state at the row, burns the logged throttle for
 as long as the propellant drop says, coasts to the next row, and its velocity is compared with
 KSP's. The replay starts from the first row and flies every burn open loop, and the relative
@@ -91,6 +92,13 @@ def _flow_units(throttle: NDArray) -> float:
     return f / C.EXHAUST_VELOCITY / C.KG_PER_UNIT
 
 
+def _force(throttle: NDArray) -> float:
+    """Thrust [N] of a body-frame throttle (the axes are perpendicular, so their forces add in quadrature)."""
+    f = np.array([throttle[0] * (C.THRUST_FORWARD if throttle[0] >= 0 else C.THRUST_REVERSE),
+                  throttle[1] * C.THRUST_RIGHT, throttle[2] * C.THRUST_DOWN])
+    return float(np.linalg.norm(f))
+
+
 def _gravity(r: NDArray) -> NDArray:
     return -C.MU_KERBIN * r / np.linalg.norm(r) ** 3
 
@@ -154,7 +162,7 @@ def interval_residuals(tel: Telemetry, roll_deg: float = frames.DEFAULT_ROLL_DEG
             note = ""
         used = not note
         # velocity read one tick off: the correction whose impulse best matches the propellant's
-        expected = burn * C.THRUST_RIGHT / float(tel.obs[k, 1]) if used else 0.0
+        expected = burn * _force(np.array(thr)) / float(tel.obs[k, 1]) if used else 0.0
         g = _gravity(r1) * TICK
         jv = min((-1, 0, 1), key=lambda j: abs(float(np.linalg.norm(impulse + j * g)) - expected)) if used else 0
         impulse = impulse + jv * g
@@ -179,7 +187,9 @@ def interval_residuals(tel: Telemetry, roll_deg: float = frames.DEFAULT_ROLL_DEG
 
 
 def _roll_from_impulse(impulse: NDArray, thr: NDArray, r: NDArray, los: NDArray) -> float:
-    """The roll g [deg] that points a lateral body throttle along a measured impulse."""
+    """The roll g [deg] that points a single-axis lateral body throttle along a measured impulse."""
+    if thr[0] != 0.0 or (thr[1] != 0.0) == (thr[2] != 0.0):
+        return float("nan")
     R, N = frames.roll_reference(r, los)
     i_r, i_n = float(impulse @ R), float(impulse @ N)
     if thr[2] != 0.0:  # down = cos g R + sin g N
