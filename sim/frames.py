@@ -15,8 +15,9 @@ Body frame (KSPDG's ``rhvbody``), rows forward / right / down, right-handed (for
   ``g`` is a per-scenario constant (``sim.scenarios.ROLL_DEG``; measured 37.0 degrees in real KSP
   on PE1 I3; see docs/kspdg.md), held against (R, N) at every instant: the frame is a pure
   function of the state, with nothing to carry between steps. (KSP keeps the roll by the smallest
-  rotation when the line of sight swings; over the logged KSP run the two rules differ by less
-  than 0.1 degree, see docs/kspdg.md.)
+  rotation when the line of sight swings; over the logged KSP run the two rules differ by about
+  0.1 degree. They differ most where the line of sight passes close to radial, where R and this
+  frame turn fast about the nose and KSP's does not; see docs/kspdg.md.)
 * **Degenerate cases**: if the two vessels coincide (distance < 1 micrometre) forward falls back to
   the velocity direction (prograde), and a zero velocity to +x; if forward is within 1e-6 rad of
   the radial direction, R is taken from the velocity instead (and from the coordinate axis least
