@@ -39,7 +39,8 @@ def test_smollm2_flies_a_full_episode_with_no_failed_reply(smollm2, tmp_path):
     thinking = sum(d["latency_s"] for d in model)
     assert result.charged_latency_total == pytest.approx(sum(d["charged_s"] for d in decisions))
     assert result.charged_latency_total >= thinking - 1e-9 and thinking > 0.1 * len(model)
-    assert result.mission_time >= result.charged_latency_total
+    # (the last answer may still be on its way when the episode ends: its charge can pass the end)
+    assert result.mission_time >= result.charged_latency_total - decisions[-1]["charged_s"]
     # Prefix reuse: later decisions are mostly served from the KV cache.
     assert sum(d["cached_tokens"] for d in model[1:]) > 0.5 * sum(d["prompt_tokens"] for d in model[1:])
     assert np.isfinite(result.closest_approach) and result.closest_approach < 2618.0
