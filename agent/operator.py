@@ -3,6 +3,11 @@
 Every operator answers `decide(observation) -> OperatorDecision`; the control loop neither knows
 nor cares whether a model, a few-shot rule or a Lambert solver produced it, which is what lets the
 baselines share the episode loop, the transcripts and the comparison tables with the models.
+
+Operators that convert between the inertial and the body frame (the CoT prompt's vessel-frame
+prograde, Lambert's body throttles) read their `roll_deg` attribute: the body frame's roll of the
+scenario (`sim.frames`). `agent.loop.run_episode` sets it from the env before every episode; the
+KSPDG adapter takes it as an argument.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ from agent.features import DEFAULT_HORIZON, Features
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
+from sim.frames import DEFAULT_ROLL_DEG
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
@@ -110,6 +116,7 @@ class LLMOperator:
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop
         self.max_turns = max_turns
         context = int(getattr(backend, "context_length", 4096) or 4096)
         # History beyond ~2k tokens buys small models nothing but attention time on a CPU.
@@ -139,7 +146,7 @@ class LLMOperator:
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         """Ask the model for the next throttle; a bad reply is a failed decision, never an error."""
-        features = self.game.observe(observation, self.horizon)
+        features = self.game.observe(observation, self.horizon, self.roll_deg)
         user = self.game.user_message(self.strategy, features, self._first)
         if not self.strategy.keeps_history:
             return self._single_turn(user)

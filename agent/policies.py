@@ -20,6 +20,7 @@ import numpy as np
 from agent.features import observe
 from agent.fewshot import FewShotSchedule
 from agent.operator import BODY, INERTIAL, Command, OperatorDecision
+from sim.frames import DEFAULT_ROLL_DEG
 
 
 class NaivePolicy:
@@ -48,6 +49,7 @@ class PredictivePolicy:
         self.schedule = schedule or FewShotSchedule()
         self.horizon = horizon
         self.observe = observe  # the game's features (pe1's by default)
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop (the rules do not use it)
 
     def reset(self) -> None:
         self.schedule.reset()
@@ -57,7 +59,7 @@ class PredictivePolicy:
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         start = time.perf_counter()
-        features = self.observe(observation, self.horizon)
+        features = self.observe(observation, self.horizon, self.roll_deg)
         self.schedule.check(features)
         rule = self.schedule.latest
         throttle = rule.throttle(features) if rule is not None else np.zeros(3)

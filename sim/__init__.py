@@ -19,13 +19,17 @@ from typing import Any
 import gymnasium
 
 # submodules as attributes (``sim.frames.body_axes``...); nothing here compiles until first use
-from sim import constants, evaders, frames, games, kepler, observation, predict, scenarios, sun  # noqa: F401
+from sim import attitude, constants, evaders, frames, games, kepler, observation, predict, scenarios, sun  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
 
+#: Bumped whenever the simulator's physics or metrics change, so results can say which made them.
+#: 2: the body frame rolled as measured in KSP, KSPDG's sampled closest approach (issue 8).
+SIMULATOR_REVISION = 2
+
 __all__ = [
-    "make", "make_vec", "SCENARIOS", "ALL_SCENARIOS", "Scenario", "GYM_IDS", "ALL_GYM_IDS", "game_of",
-    "constants", "evaders", "frames", "games", "kepler", "lady_bandit_guard", "observation", "predict",
-    "scenarios", "sun", "sun_blocking",
+    "make", "make_vec", "SIMULATOR_REVISION", "SCENARIOS", "ALL_SCENARIOS", "Scenario", "GYM_IDS", "ALL_GYM_IDS",
+    "game_of", "roll_of", "attitude", "constants", "evaders", "frames", "games", "kepler", "lady_bandit_guard", "observation",
+    "predict", "scenarios", "sun", "sun_blocking",
 ]
 
 from sim import lady_bandit_guard, sun_blocking  # noqa: E402 (the other games; they build on pe1's modules)
@@ -39,14 +43,26 @@ def game_of(name: str) -> str:
     return games.group_of(name)
 
 
+def roll_of(name: str) -> float:
+    """The default body-frame roll [deg] of any game's scenario (what ``roll_deg=None`` flies)."""
+    group = games.group_of(name)
+    if group == "pe1":
+        return lookup(name).roll_deg
+    if group == "sb1":
+        return sun_blocking.lookup(name).roll_deg
+    return frames.DEFAULT_ROLL_DEG  # lbg1: unmeasured, pe1 I3's measurement (sim.lady_bandit_guard)
+
+
 def make(name: str, **options: Any) -> gymnasium.Env:
     """The pe1 environment ``name`` (``pe1_e{1..4}_i{1..4}``) with KSPDG's defaults for ``options``.
 
     Options: ``capture_dist`` (5.0 m, None disables), ``episode_timeout`` (240 s), ``evade_dist``
     (200 m), ``control_range`` (2,200 m), ``evader_throttle`` (None: E3 1.0, E4 0.2),
-    ``pursuer_propellant`` / ``evader_propellant`` (1,200 units), ``epoch_offset`` (0 s).
-    Unknown names raise ValueError listing the valid ones. ``lbg1_*`` and ``sb1_*`` names build the
-    other games (options in ``sim.lady_bandit_guard`` and ``sim.sun_blocking``).
+    ``pursuer_propellant`` / ``evader_propellant`` (1,200 units), ``epoch_offset`` (0 s),
+    ``roll_deg`` (None: the scenario's body-frame roll, ``sim.scenarios.ROLL_DEG``; measured 37.0
+    deg in I3, modelled elsewhere). Unknown names raise ValueError listing the valid ones.
+    ``lbg1_*`` and ``sb1_*`` names build the other games (options in ``sim.lady_bandit_guard`` and
+    ``sim.sun_blocking``).
     """
     if games.group_of(name) != "pe1":
         module = games.module_of(name)

@@ -18,7 +18,11 @@ instead (see *Arguments*).
   Kepler coasts, adaptive Dormand-Prince 5(4) during burns (``sim.lbg1_kernel``).
 * **Bandit** and **Guard**: the pe1 RCS vehicle (6,685 kg, Isp 240 s, 8 kN forward/reverse, 4 kN
   lateral). The Bandit holds SAS "target" on the Lady: its nose tracks her and body-frame actions
-  are relative to that nose (roll as ``sim.frames`` defines it for pe1).
+  are relative to that nose, rolled by ``roll_deg`` about it by ``sim.frames``' rule (the one pe1
+  uses). Nobody has measured the roll in an lbg1 save: the default is the value measured in real
+  KSP on PE1 I3 (37.0 degrees, docs/kspdg.md), an assumption that may be off by tens of degrees;
+  inertial and NTW actions do not depend on it. Pass ``roll_deg=`` if you have telemetry of your
+  own (``python -m sim.fidelity`` infers it from a run).
 * **Lady** ("SciSat", 4,210 kg: 2,010 kg of parts, 2,200 kg of liquid fuel and oxidizer), one
   LV-T91 "Cheetah" engine, no RCS. The engine figures are KSP's stock part data, not KSPDG's:
   125 kN vacuum thrust, vacuum Isp 354 s (36.0 kg/s at full throttle); check them against your
@@ -86,7 +90,7 @@ time). Stepping a finished episode raises ``ValueError``.
 pursuit_throttle=1.0, min_speed_thresh=0.2, max_speed_thresh=10.0, ang_vel_pos_thresh=0.2618,
 loop_timeout=30.0, reorient_time=1.0, min_burn_time=1.0, bandit_propellant=1200.0,
 guard_propellant=1200.0, lady_engine_thrust=125000.0, lady_engine_isp=354.0, physics_tick=0.02,
-epoch_offset=None, guard_policy=None, guard_period=0.1)``. The Guard's options keep KSPDG's
+epoch_offset=None, guard_policy=None, guard_period=0.1, roll_deg=37.0)``. The Guard's options keep KSPDG's
 constructor names (``ang_vel_pos_thresh`` in radians).
 
 ``guard_policy``: a callable that replaces the scenario's Guard (your LG3-LG6 stand-in). It is
@@ -113,6 +117,7 @@ from numpy.typing import NDArray
 
 from sim import constants as C
 from sim import lbg1_kernel as K
+from sim.frames import DEFAULT_ROLL_DEG, roll_pair
 from sim.games import normalise
 from sim.kepler import elements_to_state, propagate
 from sim.lockstep import LockstepVectorEnv, batched_infos
@@ -143,7 +148,7 @@ OBS = {"time": 0, "mass": 1, "propellant": 2, "bandit_position": slice(3, 6), "b
 INFO_KEYS = (*K.INFO_KEYS, "is_episode_done", "is_lady_captured", "is_bandit_captured")
 OPTIONS = ("lady_capture_dist", "bandit_capture_dist", "episode_timeout", *GUARD_DEFAULTS, "bandit_propellant",
            "guard_propellant", "lady_engine_thrust", "lady_engine_isp", "physics_tick", "epoch_offset",
-           "guard_policy", "guard_period")
+           "guard_policy", "guard_period", "roll_deg")
 RESET_OPTIONS = ("epoch_offset", "bandit_state", "lady_state", "guard_state")
 GUARD_PHASES = {K.G_OFF: "passive", K.G_WAIT: "engaging", K.G_ZERO: "zero-out", K.G_TURN: "turning",
                 K.G_BURN: "direct burn", K.G_COAST: "coast", K.G_EXT: "plug-in"}
@@ -241,7 +246,7 @@ class LBG1Config:
                  guard_propellant: float = C.PROPELLANT_UNITS, lady_engine_thrust: float = CHEETAH_THRUST,
                  lady_engine_isp: float = CHEETAH_ISP, physics_tick: float = C.PHYSICS_TICK,
                  epoch_offset: float | None = None, guard_policy: Callable[[NDArray], Any] | None = None,
-                 guard_period: float = 0.1, **guard: float) -> None:
+                 guard_period: float = 0.1, roll_deg: float | None = None, **guard: float) -> None:
         self.scenario = scenario if isinstance(scenario, LBG1Scenario) else lookup(scenario)
         unknown = [k for k in guard if k not in GUARD_DEFAULTS]
         if unknown:
@@ -294,6 +299,8 @@ class LBG1Config:
         p[K.P_ATOL_R], p[K.P_ATOL_V] = 1e-6, 1e-9
         p[K.P_HMAX] = C.MAX_STEP_DURATION
         p[K.P_KG_UNIT] = C.KG_PER_UNIT
+        self.roll_deg = DEFAULT_ROLL_DEG if roll_deg is None else _number(roll_deg, "roll_deg")
+        p[K.P_COSG], p[K.P_SING] = roll_pair(self.roll_deg)
         self.params = p
         self._epoch_state = np.concatenate([np.concatenate(elements_to_state(*e)) for e in (sc.bandit, sc.lady, sc.guard)])
 
@@ -351,6 +358,7 @@ class LadyBanditGuardEnv(gym.Env):
             raise ValueError(f"render_mode must be None (this simulator is headless), got {render_mode!r}")
         self.config = LBG1Config(scenario, **options)
         self.scenario = self.config.scenario
+        self.roll_deg = self.config.roll_deg  # the Bandit's body-frame roll [deg]
         self.render_mode = None
         self.observation_space = observation_space()
         self.action_space = action_space()
@@ -453,6 +461,7 @@ class LadyBanditGuardVectorEnv(LockstepVectorEnv):
             raise ValueError(f"unknown option(s) {unknown!r}; allowed: {', '.join(OPTIONS)}")
         self.config = LBG1Config(scenario, **options)
         self.scenario = self.config.scenario
+        self.roll_deg = self.config.roll_deg  # the Bandit's body-frame roll [deg]
         self._init_lockstep(num_envs, autoreset_mode, parallel, observation_space(), action_space(), _NCMD)
         n = self.num_envs
         self._params = self.config.params

@@ -115,8 +115,9 @@ P_ATOL_R = 30
 P_ATOL_V = 31
 P_HMAX = 32
 P_KG_UNIT = 33  # monopropellant kg per unit
-P_ROLL = 34  # Bandit body-frame roll [rad] (see bandit_axes)
-NPARAM = 35
+P_COSG = 34  # Bandit body-frame roll g (sim.frames): cos g, sin g (see bandit_axes)
+P_SING = 35
+NPARAM = 36
 
 NCMD = 6  # burn_vec x, y, z, duration, ref_frame, vec_type; a 7th column, if 1, samples at the end
 CMD_SAMPLE = 6
@@ -151,13 +152,13 @@ GF_NONE, GF_ALONG_V, GF_AT_BANDIT, GF_INERTIAL = 0, 1, 2, 3
 
 @njit(inline="always")
 def bandit_axes(rx: float, ry: float, rz: float, vx: float, vy: float, vz: float,
-                fx: float, fy: float, fz: float, roll: float) -> tuple:
+                fx: float, fy: float, fz: float, cg: float, sg: float) -> tuple:
     """The Bandit's body axes (forward, right, down as 9 floats), nose along (fx, fy, fz).
 
-    The one place this game decides the body frame's roll: it follows ``sim.frames`` (the rule
-    every pe1 vessel uses); ``roll`` is carried for the per-scenario roll angle.
+    The one place this game decides the body frame's roll: ``sim.frames``' rule (the one every pe1
+    vessel uses), rolled by the angle g given as (cos g, sin g), the env's ``roll_deg``.
     """
-    return axes_scalar(rx, ry, rz, vx, vy, vz, fx, fy, fz)
+    return axes_scalar(rx, ry, rz, vx, vy, vz, fx, fy, fz, cg, sg)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -193,7 +194,7 @@ def _rhs(tau: float, WS: NDArray, src: int, dst: int, P: NDArray) -> None:
             abz += k * dz
         else:
             a = bandit_axes(WS[src, 0], WS[src, 1], WS[src, 2], WS[src, 3], WS[src, 4], WS[src, 5],
-                            dx, dy, dz, P[P_ROLL])
+                            dx, dy, dz, P[P_COSG], P[P_SING])
             abx += ff * a[0] + fr * a[3] + fd * a[6]
             aby += ff * a[1] + fr * a[4] + fd * a[7]
             abz += ff * a[2] + fr * a[5] + fd * a[8]
@@ -727,7 +728,7 @@ def bandit_throttle(S: NDArray, P: NDArray, cmd: NDArray) -> tuple[float, float,
                 x * n[2] + y * n[5] + z * n[8],
             )
         a = bandit_axes(S[RB], S[RB + 1], S[RB + 2], S[VB], S[VB + 1], S[VB + 2],
-                        S[RL] - S[RB], S[RL + 1] - S[RB + 1], S[RL + 2] - S[RB + 2], P[P_ROLL])
+                        S[RL] - S[RB], S[RL + 1] - S[RB + 1], S[RL + 2] - S[RB + 2], P[P_COSG], P[P_SING])
         x, y, z = (
             a[0] * x + a[1] * y + a[2] * z,
             a[3] * x + a[4] * y + a[5] * z,

@@ -43,8 +43,11 @@ capture distance, even on contact).
 ## Arguments
 
 ``sim.make("sb1_e1_i5", episode_timeout=240.0, target_viewing_distance=100.0,
-reward_decay_coef=1e-5, pursuer_propellant=1200.0, evader_propellant=1200.0, epoch_offset=None)``;
-``epoch_offset`` is the universal time the episode starts at (None: the save's). Registered with
+reward_decay_coef=1e-5, pursuer_propellant=1200.0, evader_propellant=1200.0, epoch_offset=None,
+roll_deg=None)``; ``epoch_offset`` is the universal time the episode starts at (None: the save's);
+``roll_deg`` the pursuer's body-frame roll (None: I1-I4 pe1's values, I3 measured in real KSP and
+the others modelled; I5 57.1 degrees from the same model, ``sim.attitude``; unmeasured in any sb1
+save, so body-frame actions may push tens of degrees off). Registered with
 Gymnasium as ``kspdg-sim/SB1_E1_I{1..5}-v0``.
 """
 
@@ -63,8 +66,9 @@ from numpy.typing import NDArray
 from sim import dynamics as D
 from sim._jit import njit
 from sim.games import normalise
+from sim.attitude import modelled_roll_for
 from sim.pursuit_evasion import PursuitEvasionEnv, ScenarioConfig, _state6
-from sim.scenarios import INITIAL_ORBITS, Elements, Scenario, gym_id
+from sim.scenarios import INITIAL_ORBITS, ROLL_DEG, Elements, Scenario, gym_id
 from sim.sun import sun_scalar
 from sim.vector import PursuitEvasionVectorEnv
 
@@ -78,7 +82,7 @@ SUN = slice(15, 18)
 INFO_KEYS = ("is_episode_done", "min_reward", "max_reward", "pursuer_fuel_usage", "evader_fuel_usage",
              "weighted_score")
 OPTIONS = ("episode_timeout", "target_viewing_distance", "reward_decay_coef", "pursuer_propellant",
-           "evader_propellant", "epoch_offset")
+           "evader_propellant", "epoch_offset", "roll_deg")
 
 
 @dataclass(frozen=True)
@@ -86,6 +90,13 @@ class SunBlockingScenario(Scenario):
     """One sb1 environment: the pe1 scenario fields plus the save's universal time."""
 
     start_time: float = 0.0
+
+    @property
+    def roll_deg(self) -> float:
+        """The body-frame roll [deg]: I1-I4 fly pe1's orbits and take pe1's values (``sim.scenarios``:
+        I3 measured, the others modelled); I5's comes from the same model (``sim.attitude``), run on
+        its orbits. Nobody has measured it in an sb1 save."""
+        return SB1_ROLL_DEG[self.initial_orbits]
 
     @property
     def kspdg_class(self) -> str:
@@ -100,6 +111,8 @@ _I5 = (
     Elements(750000.0, 0.0, 0.0001, 180.0, 0.0, 3.1415926535897931),
     "pursuer 99.6 m radially outside a circular evader, on the Sun side (the blocking position)",
 )
+#: body-frame roll per initial orbits [deg] (see SunBlockingScenario.roll_deg)
+SB1_ROLL_DEG: dict[int, float] = {**ROLL_DEG, 5: round(modelled_roll_for(_I5[0], _I5[1]), 1)}
 SCENARIOS: dict[str, SunBlockingScenario] = {}
 for _i in range(1, 6):
     _p, _e, _desc = _I5 if _i == 5 else INITIAL_ORBITS[_i]

@@ -337,3 +337,37 @@ def test_names_options_and_errors():
     with pytest.raises(ValueError, match="Lady captured"):
         env.step([0, 0, 0, 1.0])
     assert env.observation_space.shape == (21,) and math.isinf(env.observation_space.high[0])
+
+
+@pytest.mark.parametrize("roll", [37.0, -20.0, 120.0])
+def test_a_right_burn_pushes_along_the_right_axis_of_the_bandits_roll(roll):
+    """The Bandit's body frame follows sim.frames' roll rule at the env's roll_deg: a 3 s burn
+    "right" changes the velocity along body_axes(...)[1] at that roll, and nowhere else."""
+    env = sim.make("lbg1_lg0_i2", roll_deg=roll)
+    assert env.unwrapped.roll_deg == roll
+    o, _ = env.reset(seed=0)
+    right = sim.frames.body_axes(o[3:6], o[6:9], o[9:12], roll)[1]
+    burned = env.step([0.0, 1.0, 0.0, 3.0])[0]
+    env.reset(seed=0)
+    coasted = env.step([0.0, 0.0, 0.0, 3.0])[0]
+    dv = burned[6:9] - coasted[6:9]
+    assert np.linalg.norm(dv) == pytest.approx(3.0 * 4000.0 / 6685.0, rel=0.02)  # 4 kN lateral, ~6.7 t
+    assert float(dv @ right) / np.linalg.norm(dv) > 0.999
+
+
+def test_the_default_roll_is_pe1_i3s_measurement_and_a_burn_along_the_nose_ignores_it():
+    """Only the lateral axes turn with the roll: a burn at the Lady flies the same at any roll, a
+    lateral inertial one does not (it is converted to body-frame throttle, each axis its own thrust)."""
+    assert sim.make("lbg1_lg1_i1").unwrapped.roll_deg == 37.0 == sim.roll_of("lbg1_lg1_i1")
+    assert sim.make_vec("lbg1_lg1_i1", 2).roll_deg == 37.0
+    along, lateral = [], []
+    for roll in (37.0, -90.0):
+        env = sim.make("lbg1_lg0_i2", roll_deg=roll)
+        o, _ = env.reset(seed=0)
+        u = (o[9:12] - o[3:6]) / d_lb(o)
+        along.append(env.step({"burn_vec": [*u, 3.0], "ref_frame": 1})[0])
+        env.reset(seed=0)
+        side = np.cross(u, o[3:6] / np.linalg.norm(o[3:6]))
+        lateral.append(env.step({"burn_vec": [*(0.6 * side / np.linalg.norm(side) + 0.8 * u), 3.0], "ref_frame": 1})[0])
+    np.testing.assert_allclose(along[0], along[1], rtol=0, atol=1e-9)
+    assert abs(lateral[0][2] - lateral[1][2]) > 1e-3  # propellant: the throttle split over other thrusters

@@ -140,3 +140,22 @@ def test_names_and_options():
     env = sim.make("sb1_e1_i5", epoch_offset=10.0)
     o, _ = env.reset(seed=0)
     assert o[0] == 10.0
+
+
+def test_each_sb1_case_flies_its_roll_i1_to_i4_pe1s_and_i5_modelled():
+    from sim.attitude import modelled_roll_for
+    from sim.scenarios import ROLL_DEG
+
+    for i in range(1, 5):
+        assert sim.make(f"sb1_e1_i{i}").unwrapped.roll_deg == ROLL_DEG[i] == sim.roll_of(f"sb1_e1_i{i}")
+    sc = sim.sun_blocking.lookup("sb1_e1_i5")
+    assert sim.make("sb1_e1_i5").unwrapped.roll_deg == pytest.approx(modelled_roll_for(sc.pursuer, sc.evader), abs=0.05)
+    assert sim.make("sb1_e1_i5", roll_deg=5.0).unwrapped.roll_deg == 5.0
+    env = sim.make("sb1_e1_i3", roll_deg=-40.0)
+    o, _ = env.reset(seed=0)
+    down = sim.frames.body_axes(o[3:6], o[6:9], o[9:12], -40.0)[2]
+    burned = env.step([0.0, 0.0, 1.0, 2.0])[0]
+    env.reset(seed=0)
+    coasted = env.step([0.0, 0.0, 0.0, 2.0])[0]
+    dv = burned[6:9] - coasted[6:9]
+    assert float(dv @ down) / np.linalg.norm(dv) > 0.999

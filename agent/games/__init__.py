@@ -33,7 +33,7 @@ class Game:
     """One game's operator-side pieces (see the module docstring)."""
 
     name: str
-    observe: Callable[..., Any]  # (observation, horizon) -> features
+    observe: Callable[..., Any]  # (observation, horizon, roll_deg) -> features (roll: the body frame's)
     system_prompt: Callable[[Any, str | None], str]  # (strategy, free-mode instructions) -> text
     user_message: Callable[[Any, Any, bool], str]  # (strategy, features, first) -> text
     fewshot: Callable[[], Any]  # -> a fresh FewShotSchedule of the game's replies

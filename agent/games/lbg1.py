@@ -115,8 +115,10 @@ BASIS = ("u", "u1", "v_rel", "g", "dodge")
 QUANTITIES = ("t1", "guard_distance", "guard_t1", "guard_d1")
 
 
-def observe(observation: np.ndarray, horizon: float = 300.0) -> Features:
-    """Everything a strategy or rule reads, from a 21-float KSPDG lbg1 observation."""
+def observe(observation: np.ndarray, horizon: float = 300.0, roll_deg: float | None = None) -> Features:
+    """Everything a strategy or rule reads, from a 21-float KSPDG lbg1 observation.
+
+    Every quantity is inertial, so `roll_deg` (the body frame's, passed to every game alike) is unused."""
     o = np.asarray(observation, dtype=float)
     if o.shape != (21,):
         raise ValueError(f"an lbg1 observation has 21 numbers, got shape {o.shape}")

@@ -121,8 +121,10 @@ BASIS = ("u", "u1", "v_rel", "hold")
 QUANTITIES = ("t1", "distance")
 
 
-def observe(observation: np.ndarray, horizon: float = 300.0) -> Features:
-    """Everything a strategy or rule reads, from an 18-float KSPDG sb1 observation."""
+def observe(observation: np.ndarray, horizon: float = 300.0, roll_deg: float | None = None) -> Features:
+    """Everything a strategy or rule reads, from an 18-float KSPDG sb1 observation.
+
+    Every quantity is inertial, so `roll_deg` (the body frame's, passed to every game alike) is unused."""
     o = np.asarray(observation, dtype=float)
     if o.shape != (18,):
         raise ValueError(f"an sb1 observation has 18 numbers, got shape {o.shape}")
