@@ -17,26 +17,42 @@ DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each char
 
 
 def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
-                   strategy: str = DEFAULT_STRATEGY, mode: str = "constrained", threads: int | None = None,
+                   strategy: str | None = None, mode: str = "constrained", threads: int | None = None,
                    n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
                    seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0,
-                   text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
-    """An operator from CLI-style choices: a baseline policy, or a model behind a backend."""
+                   policy_options: dict[str, Any] | None = None, scenario: str | None = None,
+                   game: str | None = None, text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
+    """An operator from CLI-style choices: a baseline policy, or a model behind a backend.
+
+    `strategy` None: the one a tuned model's models.toml entry names (what it was trained on),
+    else DEFAULT_STRATEGY. `scenario` (or `game`: pe1, lbg1, sb1) picks the KSPDG game it flies;
+    pe1 when neither is given. `mode` "text" is constrained decoding with a line of free text (at
+    most `text_chars`) before the call.
+    """
+    from agent import games
+
+    game = games.get(game) if game else games.for_scenario(scenario)
     if policy:
         from agent.policies import make_policy
 
-        options = {"episode_timeout": episode_timeout} if policy == "lambert" else {}
-        return make_policy(policy, **options)
+        options = {"episode_timeout": episode_timeout} if policy in ("lambert", "mpc") else {}
+        # policy_options: the policy's own knobs
+        return make_policy(policy, game=game.name, **options, **(policy_options or {}))
     from agent.operator import LLMOperator
     from agent.strategies import parse
 
-    strat = parse(strategy)  # fail on a typo before loading a model
     if mode not in MODES:
         raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
     import backends
 
+    if strategy is None:
+        entry = backends.load_registry().get(model or DEFAULT_MODEL)
+        strategy = (entry.strategy if entry else None) or DEFAULT_STRATEGY
+    strat = parse(strategy)  # fail on a typo before loading a model
+    games.check_strategy(strat, game)
+
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
     engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode="constrained" if mode == "text" else mode,
                            **overrides)
-    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed,
+    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed, game=game,
                        text_chars=text_chars if mode == "text" else 0)

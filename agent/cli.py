@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.build import DEFAULT_MODEL, DEFAULT_SCENARIO, DEFAULT_STRATEGY, DEFAULT_TEXT_CHARS, MODES, build_operator
+from agent.policies import POLICIES
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
 
@@ -23,15 +24,17 @@ class UsageError(Exception):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="agent", description="Fly KSPDG pursuit-evasion with a language model, offline.")
+    p = argparse.ArgumentParser(prog="agent", description="Fly KSPDG's games with a language model, offline.")
     sub = p.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="fly episodes with a model or a baseline policy")
     run.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="engine (default: the model entry's first)")
     run.add_argument("--model", help=f"models.toml name, GGUF path or API model id (default {DEFAULT_MODEL})")
-    run.add_argument("--policy", choices=["naive", "predictive", "lambert"], help="fly a baseline instead of a model")
-    run.add_argument("--scenario", default=DEFAULT_SCENARIO, help="pe1_e{1..4}_i{1..4} (default %(default)s)")
-    run.add_argument("--strategy", default=DEFAULT_STRATEGY, help="e.g. augmented+fewshot, compact+fewshot, cot, finetuned, baseline")
+    run.add_argument("--policy", choices=list(POLICIES), help="fly a baseline or the mpc expert instead of a model")
+    run.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                     help="pe1_e{1..4}_i{1..4}, lbg1_lg{0,1,2}_i{1,2} or sb1_e1_i{1..5} (default %(default)s)")
+    run.add_argument("--strategy", help=f"e.g. augmented+fewshot, compact+fewshot, cot, finetuned, baseline (default: "
+                                        f"the one a tuned model was trained for, else {DEFAULT_STRATEGY})")
     run.add_argument("--mode", choices=list(MODES), default="constrained",
                      help="constrained: the grammar writes the call only; text: a line of free text, then the call "
                           "(still valid); free: free text and the tolerant parser")
@@ -46,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
                           "with another --latency it only predicts, and the results say how well")
     run.add_argument("--interval", type=float, default=5.0, help="seconds between decisions (default %(default)s)")
     run.add_argument("--burn", type=float, default=None, help="longest a command fires, seconds (default: until the next)")
+    run.add_argument("--action-duration", type=float, default=None,
+                     help="seconds each KSPDG step holds a command (burn_vec[3]); KSPDG samples its closest approach "
+                          "at every step end (default 0.4, the paper's agent)")
     run.add_argument("--on-failure", choices=["coast", "hold"], default="coast")
     run.add_argument("--threads", type=int, help="CPU threads for a local model")
     run.add_argument("--n-ctx", type=int, help="context length for a local model")
@@ -148,7 +154,8 @@ def _run(args: argparse.Namespace) -> int:
     operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
                               mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
                               temperature=args.temperature, base_url=args.base_url,
-                              episode_timeout=args.timeout or 240.0, text_chars=args.text_chars)
+                              episode_timeout=args.timeout or 240.0, scenario=args.scenario,
+                              text_chars=args.text_chars)
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     con = console()
@@ -167,6 +174,9 @@ def _run(args: argparse.Namespace) -> int:
         cost_model = for_backend(operator.backend, path=args.cost_model, on_calibrate=announce)
         con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
+    from agent.loop import DEFAULT_ACTION_DURATION
+
+    duration = DEFAULT_ACTION_DURATION if args.action_duration is None else args.action_duration
     for i in range(args.episodes):
         seed = args.seed + i
         folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
@@ -175,7 +185,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                  latency=latency, on_failure=args.on_failure, transcript=transcript,
-                                 scenario=args.scenario, cost_model=cost_model)
+                                 scenario=args.scenario, cost_model=cost_model, action_duration=duration)
         else:
             from rich.live import Live
 
@@ -183,7 +193,7 @@ def _run(args: argparse.Namespace) -> int:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                      latency=latency, on_failure=args.on_failure, transcript=transcript,
                                      scenario=args.scenario, on_update=lambda u: live.update(status_line(u)),
-                                     cost_model=cost_model)
+                                     cost_model=cost_model, action_duration=duration)
         (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
         with open(out / "results.jsonl", "a") as f:
             f.write(tr.to_json_line(result.to_dict()))
@@ -243,8 +253,14 @@ def _replay(args: argparse.Namespace) -> int:
     con.print(table)
     result = next((r for r in records if r.get("type") == "result"), None)
     if result:
-        con.print({k: result[k] for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
-                                          "pursuer_fuel_usage", "weighted_score", "decisions", "failures")})
+        from agent import games
+
+        if games.for_scenario(header.get("scenario")).name == "pe1":
+            con.print({k: result.get(k) for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
+                                                  "closest_approach_continuous", "pursuer_fuel_usage", "weighted_score",
+                                                  "decisions", "failures")})
+        else:
+            con.print({**result.get("metrics", {}), "decisions": result["decisions"], "failures": result["failures"]})
     else:
         con.print("[yellow]no result record: the run was cut short; decisions above are all it made[/]")
     paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}")

@@ -3,6 +3,11 @@
 Every operator answers `decide(observation) -> OperatorDecision`; the control loop neither knows
 nor cares whether a model, a few-shot rule or a Lambert solver produced it, which is what lets the
 baselines share the episode loop, the transcripts and the comparison tables with the models.
+
+Operators that convert between the inertial and the body frame (the CoT prompt's vessel-frame
+prograde, Lambert's body throttles) read their `roll_deg` attribute: the body frame's roll of the
+scenario (`sim.frames`). `agent.loop.run_episode` sets it from the env before every episode; the
+KSPDG adapter takes it as an argument.
 """
 from __future__ import annotations
 
@@ -12,11 +17,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agent import games
 from agent.conversation import Conversation
-from agent.features import Features, observe
+from agent.features import DEFAULT_HORIZON, Features
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
+from sim.frames import DEFAULT_ROLL_DEG
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
@@ -53,6 +60,7 @@ class OperatorDecision:
     completion_tokens: int = 0
     forced_tokens: int = 0  # of completion_tokens, those the grammar forced (appended without sampling)
     cpu_s: float | None = None  # CPU time of the deciding thread (a 1-thread model's latency, free of other load)
+    label: dict[str, Any] | None = None  # an expert's action for the same observation (DAgger), if asked
 
 
 class Operator(Protocol):
@@ -95,11 +103,14 @@ class LLMOperator:
                  max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = 0,
                  reasoning_max_chars: int = 160, context_budget: int | None = None,
                  max_turns: int | None = None, fewshot: FewShotSchedule | None = None,
-                 horizon: float = 300.0, text_chars: int = 0) -> None:
+                 horizon: float = DEFAULT_HORIZON, game: str | games.Game | None = None,
+                 text_chars: int = 0) -> None:
         from grammars import action_format
 
         self.backend = backend
         self.strategy = parse(strategy)
+        self.game = games.get(game)  # what the observations are and how they are worded (pe1 by default)
+        games.check_strategy(self.strategy, self.game)
         free = getattr(backend, "mode", "constrained") == "free"
         # text_chars > 0, constrained: a line of free text (at most that long) before the call, as
         # the paper's replies and the few-shot ones are written; the grammar still makes the call valid.
@@ -116,11 +127,12 @@ class LLMOperator:
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop
         self.max_turns = max_turns
         context = int(getattr(backend, "context_length", 4096) or 4096)
         # History beyond ~2k tokens buys small models nothing but attention time on a CPU.
         self.context_budget = context_budget or max(256, min(context - reserve - 64, DEFAULT_BUDGET))
-        self.fewshot = (fewshot or FewShotSchedule()) if self.strategy.fewshot else None
+        self.fewshot = (fewshot or self.game.fewshot()) if self.strategy.fewshot else None
         self.name = f"{getattr(backend, 'name', 'model')}:{self.strategy.name}"
         self.reset()
 
@@ -134,7 +146,7 @@ class LLMOperator:
         if callable(reset_cache):
             reset_cache()
         free = getattr(self.backend, "mode", "constrained") == "free"
-        system = self.strategy.system_prompt(self.format.instructions if free or self.text_chars else None)
+        system = self.game.system_prompt(self.strategy, self.format.instructions if free or self.text_chars else None)
         self.conversation = Conversation(system, self.backend.count_tokens, budget=self.context_budget,
                                          max_turns=self.max_turns)
         self._pending_correction: str | None = None
@@ -150,15 +162,17 @@ class LLMOperator:
     def describe(self) -> dict[str, Any]:
         """What produced the decisions, for results and transcripts (never a secret)."""
         info = dict(self.backend.describe()) if hasattr(self.backend, "describe") else {}
-        info.update(strategy=self.strategy.name, action_format=self.format.name, mode=self.mode,
+        info.update(strategy=self.strategy.name, game=self.game.name, action_format=self.format.name, mode=self.mode,
                     text_chars=self.text_chars or None, max_tokens=self.max_tokens,
                     temperature=self.temperature, seed=self.seed)
         return info
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         """Ask the model for the next throttle; a bad reply is a failed decision, never an error."""
-        features = observe(observation, self.horizon)
-        user = self.strategy.user_message(features, first=self._first)
+        features = self.game.observe(observation, self.horizon, self.roll_deg)
+        user = self.game.user_message(self.strategy, features, self._first)
+        if not self.strategy.keeps_history:
+            return self._single_turn(user)
         if self._pending_correction:
             user = self._pending_correction + "\n" + user
             self._pending_correction = None
@@ -169,18 +183,30 @@ class LLMOperator:
         if manual is not None:
             return self._manual(features, manual, user)
 
+        decision = self._ask(self.conversation.messages(), user)
+        self.conversation.add("assistant", decision.text, pinned=pin)
+        if decision.command is None:
+            self._pending_correction = CORRECTION.format(function=self.format.name)
+        return decision
+
+    def _single_turn(self, user: str) -> OperatorDecision:
+        """System + this one observation, nothing else (a tuned model's prompt): no history to
+        count or trim, no correction carried over, the system prefix cached by the backend."""
+        self._first = False
+        return self._ask([{"role": "system", "content": self.conversation.system}, {"role": "user", "content": user}], user)
+
+    def _ask(self, messages: list[dict[str, str]], user: str) -> OperatorDecision:
+        """One backend call; a reply without a valid action is a failed decision (command None)."""
         cpu_start = time.thread_time()
-        decision = self.backend.decide(self.conversation.messages(), self.format, max_tokens=self.max_tokens,
+        decision = self.backend.decide(messages, self.format, max_tokens=self.max_tokens,
                                        temperature=self.temperature, seed=self.seed)
         cpu_s = time.thread_time() - cpu_start
-        self.conversation.add("assistant", decision.text, pinned=pin)
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]
         common = dict(source="model", latency_s=decision.latency_s, text=decision.text, new_messages=new,
                       prompt_tokens=decision.prompt_tokens, cached_tokens=decision.cached_tokens,
                       completion_tokens=decision.completion_tokens, forced_tokens=decision.forced_tokens,
                       cpu_s=cpu_s)
         if decision.action is None:
-            self._pending_correction = CORRECTION.format(function=self.format.name)
             return OperatorDecision(command=None, error=decision.error or "no valid action in the reply", **common)
         return OperatorDecision(command=command_from_action(decision.action), action=action_dict(decision.action), **common)
 

@@ -5,6 +5,10 @@
 - `predictive`: the paper's few-shot rules applied at every decision with no model: what the LLM
   is told to do, flown perfectly. Its gap to a model is the model's own contribution.
 - `lambert`: see `agent.lambert`.
+- `mpc`: see `agent.mpc` (sampling MPC over the batched simulator; the expert demonstrations copy).
+
+These are pe1's; `make_policy(name, game=...)` gives another game's baselines of the same names
+(`agent.games`).
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import numpy as np
 from agent.features import observe
 from agent.fewshot import FewShotSchedule
 from agent.operator import BODY, INERTIAL, Command, OperatorDecision
+from sim.frames import DEFAULT_ROLL_DEG
 
 
 class NaivePolicy:
@@ -39,9 +44,12 @@ class PredictivePolicy:
 
     name = "predictive"
 
-    def __init__(self, schedule: FewShotSchedule | None = None, horizon: float = 300.0) -> None:
+    def __init__(self, schedule: FewShotSchedule | None = None, horizon: float = 300.0,
+                 observe: Any = observe) -> None:
         self.schedule = schedule or FewShotSchedule()
         self.horizon = horizon
+        self.observe = observe  # the game's features (pe1's by default)
+        self.roll_deg = DEFAULT_ROLL_DEG  # the scenario's, set by the control loop (the rules do not use it)
 
     def reset(self) -> None:
         self.schedule.reset()
@@ -51,7 +59,7 @@ class PredictivePolicy:
 
     def decide(self, observation: np.ndarray) -> OperatorDecision:
         start = time.perf_counter()
-        features = observe(observation, self.horizon)
+        features = self.observe(observation, self.horizon, self.roll_deg)
         self.schedule.check(features)
         rule = self.schedule.latest
         throttle = rule.throttle(features) if rule is not None else np.zeros(3)
@@ -61,11 +69,15 @@ class PredictivePolicy:
             action={"throttle": [float(x) for x in throttle], "rule": rule.name if rule else None})
 
 
-POLICIES = ("naive", "predictive", "lambert")
+POLICIES = ("naive", "predictive", "lambert", "mpc")
 
 
-def make_policy(name: str, **options: Any) -> Any:
-    """A baseline by name; unknown names list the choices."""
+def make_policy(name: str, game: str | None = None, **options: Any) -> Any:
+    """A baseline by name, for `game`'s scenarios (pe1 when None); unknown names list the choices."""
+    if game not in (None, "pe1"):
+        from agent import games
+
+        return games.get(game).make_policy(name, **options)
     if name == "naive":
         return NaivePolicy()
     if name == "predictive":
@@ -74,4 +86,8 @@ def make_policy(name: str, **options: Any) -> Any:
         from agent.lambert import LambertPolicy
 
         return LambertPolicy(**options)
+    if name == "mpc":
+        from agent.mpc import MPCPolicy
+
+        return MPCPolicy(**options)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")

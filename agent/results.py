@@ -1,7 +1,8 @@
 """`EpisodeResult`: one flown episode as data, KSPDG's metrics plus what the operator cost.
 
 Results are plain data so the CLI's table, `result.json`, the comparison's `results.jsonl` and
-later fine-tuning all read the same record.
+later fine-tuning all read the same record. The named fields are pe1's metrics (NaN for the other
+games); `metrics` holds every number of the episode's final `info`, whatever the game.
 """
 from __future__ import annotations
 
@@ -16,7 +17,12 @@ from sim.dynamics import INFO_KEYS as METRICS  # KSPDG's metric names, as the si
 
 @dataclass
 class EpisodeResult:
-    """Metrics of one episode; latencies in seconds, fuel in kg, distances in metres."""
+    """Metrics of one episode; latencies in seconds, fuel in kg, distances in metres.
+
+    `closest_approach` (and its time, speed, fuel) and `weighted_score` are KSPDG's figures, sampled
+    at the end of every step the loop flew (its `action_duration`), which is what the published
+    results report; the `_continuous` ones are the minimum over the whole trajectory.
+    """
 
     scenario: str
     seed: int | None
@@ -28,6 +34,11 @@ class EpisodeResult:
     pursuer_fuel_usage: float
     evader_fuel_usage: float
     weighted_score: float
+    closest_approach_continuous: float
+    closest_approach_continuous_time: float
+    closest_approach_continuous_speed: float
+    closest_approach_continuous_pursuer_fuel_usage: float
+    weighted_score_continuous: float
     mission_time: float
     captured: bool
     decisions: int
@@ -46,6 +57,7 @@ class EpisodeResult:
     info: dict[str, Any] = field(default_factory=dict)
     forced_tokens: int = 0
     latency_fit: dict[str, Any] | None = None  # predicted vs measured latency, when a cost model was given
+    metrics: dict[str, float] = field(default_factory=dict)  # the final info's numbers, by KSPDG key
 
     @property
     def failure_rate(self) -> float:
@@ -87,4 +99,5 @@ def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str,
         completion_tokens=sum(d.completion_tokens for d in decisions),
         wall_time=float(wall_time), info=dict(extra or {}),
         forced_tokens=sum(getattr(d, "forced_tokens", 0) for d in decisions), latency_fit=latency_fit,
+        metrics={k: float(v) for k, v in info.items() if isinstance(v, (int, float, np.number, np.bool_))},
     )

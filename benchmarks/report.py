@@ -7,14 +7,19 @@ from __future__ import annotations
 import os
 import time
 
-SUITES = ("sim", "backend", "agent")
+SUITES = ("sim", "backend", "agent", "expert")
+OPT_IN = ("training",)  # minutes of CPU: only when named (`python -m benchmarks training`)
 
 
 def main(argv: list[str]) -> int:
     suites = argv or list(SUITES)
+    if suites and suites[0] in OPT_IN:
+        from benchmarks import training_bench
+
+        return training_bench.main(suites[1:])
     unknown = [s for s in suites if s not in SUITES]
     if unknown:
-        print(f"unknown suite {unknown[0]!r}; choose from {', '.join(SUITES)}")
+        print(f"unknown suite {unknown[0]!r}; choose from {', '.join(SUITES + OPT_IN)}")
         return 2
     print(f"benchmarks on {os.cpu_count()} CPU threads, {time.strftime('%Y-%m-%d %H:%M')}; load average "
           f"{os.getloadavg()[0]:.1f} at start (figures are only comparable within one run)\n")
@@ -34,4 +39,9 @@ def main(argv: list[str]) -> int:
 
         print("== operator: decisions along a flown trajectory, real strategy prompts ==")
         print(agent_bench.format_table(agent_bench.run()) + "\n")
+    if "expert" in suites:
+        from benchmarks import expert_bench
+
+        print("== the mpc expert against the baselines, PE1 E1-E4 I3, 20 seeds, latency 0.5-1.5 s ==")
+        print(expert_bench.format_table(expert_bench.run()) + "\n")
     return 0

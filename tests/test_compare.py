@@ -35,6 +35,12 @@ def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
     assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
     assert len(onboard.jobs) == (5 + 3) * 4 * 10 and len({j.key for j in onboard.jobs}) == len(onboard.jobs)
     assert onboard.calibration_dir == str(ROOT / "results" / "calibration")
+    local = {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
+    for game, scenarios in (("lbg1", {"lbg1_lg0_i2", "lbg1_lg1_i2", "lbg1_lg2_i2"}),
+                            ("sb1", {"sb1_e1_i2", "sb1_e1_i3", "sb1_e1_i5"})):
+        study = load(ROOT / f"studies/{game}.toml")
+        assert study.profile.name == "onboard" and {j.scenario for j in study.jobs} == scenarios
+        assert {j.model for j in study.jobs if j.model} == local and len(study.jobs) == (4 + 3) * 3 * 5
     paper = load(ROOT / "studies/paper.toml")
     assert {j.strategy for j in paper.jobs if j.model} >= {"augmented", "augmented+fewshot", "cot", "finetuned", "baseline"}
     assert len({j.key for j in paper.jobs}) == len(paper.jobs)
@@ -113,7 +119,8 @@ def test_small_study_end_to_end_report_has_every_column_with_real_values(tmp_pat
             cells = dict(zip(header, row))
             for col, cell in cells.items():
                 assert cell not in ("-", "", "nan"), f"{scenario} {row[1]}: column {col!r} is empty"
-            assert float(cells["avg [m]"]) > 0 and float(cells["latency p50 [ms]"]) > 10
+            assert float(cells["avg CA, KSPDG [m]"]) >= float(cells["avg CA, continuous [m]"]) > 0
+            assert float(cells["latency p50 [ms]"]) > 10
             assert cells["params"] == "135M" and float(cells["file [MB]"]) == pytest.approx(98.4, abs=0.1)
     assert "Published, not ours" in report and "328.2" in report
     for png in ("closest_vs_latency", "closest_vs_size", "distance_over_time", "latency_hist"):
@@ -174,3 +181,29 @@ def test_a_calibrated_study_calibrates_once_and_reruns_to_the_last_digit(tmp_pat
     report = write_report(tmp_path / "first").read_text()
     assert "## Latency cost models" in report and "file not found" not in report
     assert "## Is the difference significant?" not in report  # no baseline, no second model: nothing to compare
+
+
+def test_report_columns_say_which_closest_approach_they_show_and_old_records_stay_honest(tmp_path):
+    from agent.compare.report import aggregate, metric_label
+
+    study = build({"name": "metric", "baselines": ["naive"], "scenarios": ["pe1_e1_i3"], "seeds": 1,
+                   "profile": "exact", "profiles": {"exact": {"latency": "none"}}, "run": {"action_duration": 5.0}},
+                  "metric.toml")
+    records = list(run_study(study, tmp_path, workers=1).records().values())
+    res = records[0]["result"]
+    assert res["info"]["action_duration"] == 5.0
+    assert res["closest_approach"] - res["closest_approach_continuous"] > 5.0  # sampled every 5 s at 78 m/s
+    report = write_report(tmp_path).read_text()
+    header, row = _rows(report, "PE1_E1_I3")[:2]
+    cells = dict(zip(header, row))
+    assert float(cells["avg [m]"]) == pytest.approx(res["closest_approach"], abs=0.05)
+    assert float(cells["avg CA, continuous [m]"]) == pytest.approx(res["closest_approach_continuous"], abs=0.05)
+    assert "KSPDG's sampled figure" in report and "at the end of every step the loop flew (5 s steps)" in report
+    # a record from before the sampled metric holds the continuous figure under closest_approach
+    old = json.loads(json.dumps(records[0]))
+    for k in [k for k in old["result"] if "_continuous" in k]:
+        del old["result"][k]
+    old["result"]["closest_approach"] = res["closest_approach_continuous"]
+    (row,) = aggregate([old])["pe1_e1_i3"]
+    assert row["avg"] == row["avg_continuous"] == pytest.approx(res["closest_approach_continuous"])
+    assert "minimum over the continuous trajectory" in metric_label([old])

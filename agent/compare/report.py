@@ -23,7 +23,7 @@ from agent.compare.store import ResultStore
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("mode", "mode"), ("episodes", "n"),
     ("best", "best [m]"), ("avg", "avg [m]"), ("ci", "avg 95% CI [m]"), ("std", "std [m]"),
-    ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
+    ("avg_continuous", "avg CA, continuous [m]"), ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
     ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
     ("charged", "charged/dec [ms]"),
@@ -82,8 +82,20 @@ def _meta(rec: dict[str, Any]) -> dict[str, Any]:
     return {"size_mb": entry.size / 1e6 if entry.size else None, "params": parameter_count(entry.parameters)}
 
 
+def _game_columns(scenario: str) -> list[tuple[str, str]]:
+    """The report's columns for a scenario: pe1's, or the game's own in place of pe1's metrics."""
+    from agent import games
+
+    game = games.for_scenario(scenario)
+    if not game.report_columns:
+        return COLUMNS
+    pe1_metrics = {"best", "avg", "ci", "std", "avg_continuous", "captured", "speed", "fuel", "score"}
+    return COLUMNS[:4] + list(game.report_columns) + [c for c in COLUMNS[4:] if c[0] not in pe1_metrics]
+
+
 def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, list[dict[str, Any]]]:
-    """Rows per scenario: one per (model or baseline, strategy), over its episodes."""
+    """Rows per scenario: one per (model or baseline, strategy, mode, profile), over its episodes."""
+    from agent import games
     from agent.compare.stats import mean_interval, wilson_interval
 
     groups: dict[tuple[str, str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
@@ -102,6 +114,7 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
             ok = sorted(ok, key=lambda r: r["job"]["seed"])
             res = [r["result"] for r in ok]
             ca = np.array([metric_value(r, metric) for r in res])
+            cont = np.array([metric_value(r, "closest_approach_continuous") for r in res])
             captures = sum(bool(r["captured"]) for r in res)
             _, ci_low, ci_high = mean_interval(ca)
             decisions = sum(r["decisions"] for r in res)
@@ -113,6 +126,7 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
                 ci=(ci_low, ci_high), captured=(captures, len(res), *wilson_interval(captures, len(res))[1:]),
                 values=[float(x) for x in ca], seeds=[r["job"]["seed"] for r in ok],
                 charged=sum(r["charged_latency_total"] for r in res) / max(asked, 1) * 1000,
+                avg_continuous=float(cont.mean()),
                 speed=float(np.mean([r["closest_approach_speed"] for r in res])),
                 fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
                 score=float(np.mean([r["weighted_score"] for r in res])),
@@ -128,6 +142,9 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
                 latencies=[r["latency_p50"] for r in res],
             )
+            game = games.for_scenario(scenario)
+            if game.summarise is not None:  # the game's own metrics (KSPDG's keys) replace pe1's
+                row.update(game.summarise(res))
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
                 for k in ("failure_rate", "prompt_tokens", "new_prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
@@ -141,16 +158,16 @@ def published_rows() -> list[dict[str, Any]]:
     return data["row"]
 
 
-def _table(rows: list[dict[str, Any]], show_profile: bool = False) -> list[str]:
-    lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+def _table(rows: list[dict[str, Any]], columns: list[tuple[str, str]] = COLUMNS, show_profile: bool = False) -> list[str]:
+    lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
     for row in rows:
         name = _name(row["subject"]) + (f" [{row['profile']}]" if show_profile else "")
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
             cells = [name, row["strategy"], row["mode"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
-            cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
+            cells += ["-"] * (len(columns) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
-            cells = [name] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
+            cells = [name] + [_fmt(row.get(k), k) for k, _ in columns[1:]]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -173,7 +190,8 @@ def _published_table(scenario: str | None) -> list[str]:
                      f"{_fmt(fr, 'failure_rate') if fr is not None else '-'} | {_fmt(lat, 'p50') if lat else '-'} |")
     if not lines:
         return []
-    return (["", "Published, not ours (measured in KSP with GPT-3.5 or by SpaceGym; a different simulator):", "",
+    return (["", "Published, not ours (measured in KSP with GPT-3.5 or by SpaceGym, KSPDG's sampled closest "
+             "approach; a different simulator):", "",
              "| method | source | best [m] | avg [m] | failure rate | mean latency [ms] |", "|---|---|---|---|---|---|"]
             + lines)
 
@@ -187,7 +205,7 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
         raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
     _write_csv(records, out / "results.csv")
     tables = aggregate(records, metric)
-    plots = write_plots(records, tables, out / "plots")
+    plots = write_plots(records, tables, out / "plots", ylabel=_primary_label(tables))
     env = records[-1].get("environment", {})
     study = title or records[-1].get("study", out.name)
     profiles = {r["job"]["profile"]["name"]: r["job"]["profile"] for r in records}
@@ -200,23 +218,39 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
     lines = [f"# Study: {study}", "",
              f"{len(records)} episodes; " + "; ".join(describe(p) for p in profiles.values()) + ". "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
-             f"Closest approach (CA) in metres: {metric_label(records, metric)}; avg with its bootstrap 95% "
-             "interval over seeds; captured = episodes ending within 5 m, with the Wilson 95% interval; "
-             "latency per model decision as measured (wall), charged/dec = mission time charged per model "
-             "decision; failure rate = replies without a valid action over model decisions; tok/s = new "
-             "prompt plus completion tokens per second of model time.", ""]
+             f"Closest approach (CA) in metres: {metric_label(records, metric)}, at the end of every step the "
+             f"loop flew ({_durations(records)}); \"continuous\" is the minimum over the whole trajectory, "
+             "between steps too. avg with its bootstrap 95% interval over seeds; captured = episodes ending "
+             "within 5 m, with the Wilson 95% interval; latency per model decision as measured (wall), "
+             "charged/dec = mission time charged per model decision; failure rate = replies without a valid "
+             "action over model decisions; tok/s = new prompt plus completion tokens per second of model time.", ""]
+    if any(not s.startswith("pe1") for s in tables):  # the other games' columns are KSPDG's own figures
+        lines += ["lbg1 and sb1 columns are KSPDG's metrics as its get_info samples them (at reset and at "
+                  "every step's end): closest approaches, captures and score; sb1's score is the reward "
+                  "integral, higher is better.", ""]
     lines += findings.summary_section(tables)
     for scenario, rows in tables.items():
-        lines += [f"## {scenario.upper()}", ""] + _table(rows, several_profiles(tables)) + _published_table(scenario) + [""]
+        lines += ([f"## {scenario.upper()}", ""] + _table(rows, _game_columns(scenario), several_profiles(tables))
+                  + _published_table(scenario) + [""])
     lines += findings.paper_section(tables) + findings.grammar_section(tables)
     lines += findings.comparison_section(tables) + findings.power_section(tables) + findings.cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
     pk = env.get("packages", {})
-    lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), ""]
+    lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), "",
+              f"Simulator revision {env.get('simulator_revision', '1 (before the measured roll and the sampled metric)')}, "
+              f"commit {env.get('commit') or 'not recorded'}.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _durations(records: list[dict[str, Any]]) -> str:
+    """The action durations the study's episodes were flown with, in words."""
+    found = sorted({(r.get("result") or {}).get("info", {}).get("action_duration") for r in records} - {None})
+    if not found:
+        return "records from before the sampled metric: KSPDG columns unknown"
+    return " / ".join(f"{d:g} s" for d in found) + " steps"
 
 
 def _flat(rec: dict[str, Any]) -> dict[str, Any]:
@@ -264,7 +298,16 @@ def _save(fig: Any, ax: Any, path: Path, plt: Any) -> Path:
     return path
 
 
-def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, Any]]], folder: Path) -> list[Path]:
+def _primary_label(tables: dict[str, list[dict[str, Any]]]) -> str:
+    """The plots' y axis: what each row's `avg` is (pe1: closest approach; other games say)."""
+    from agent import games
+
+    labels = {games.for_scenario(s).primary[1] for s in tables}
+    return labels.pop() if len(labels) == 1 else "average of each game's primary metric (lower is better)"
+
+
+def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, Any]]], folder: Path,
+                ylabel: str = "average closest approach [m]") -> list[Path]:
     """The four comparison figures (PNG)."""
     import matplotlib
 
@@ -292,7 +335,7 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
     ax.plot([p50[i] for i in front], [avg_ca[i] for i in front], "--", color="tab:red", label="Pareto front")
     ax.set_xscale("log")
     ax.set_xlabel("decision latency p50 [ms]")
-    ax.set_ylabel("average closest approach [m]")
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     paths.append(_save(fig, ax, folder / "closest_vs_latency.png", plt))
 
@@ -303,7 +346,7 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
             ax.scatter([row["params"] / 1e6], [np.mean([r["avg"] for r in by_subject[n]])], label=n)
     ax.set_xscale("log")
     ax.set_xlabel("model parameters [millions]")
-    ax.set_ylabel("average closest approach [m]")
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     paths.append(_save(fig, ax, folder / "closest_vs_size.png", plt))
 

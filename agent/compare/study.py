@@ -14,7 +14,7 @@ its results file already holds and a report can group rows without guessing.
     seeds = 5                      # or a list: [0, 1, 2]
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
     [env]                          # simulator options, e.g. episode_timeout = 240
-    [run]                          # interval, burn, mode, on_failure, max_tokens
+    [run]                          # interval, burn, action_duration, mode, on_failure, max_tokens
     [calibration]                  # latency = "calibrated": where cost models are kept, which workload
     dir = "../results/calibration" # relative to this file (default: <results folder>/calibration)
 """
@@ -33,7 +33,7 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
     "ground": {"threads": 0, "memory_gib": 0.0, "n_ctx": 4096, "latency": "measured"},
 }
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
-RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature", "text_chars"}
+RUN_KEYS = {"interval", "burn", "action_duration", "mode", "on_failure", "max_tokens", "temperature", "text_chars"}
 TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines", "scenarios", "seeds", "profile",
             "profiles", "env", "run", "calibration", "skip"}
 SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
@@ -79,16 +79,24 @@ class Job:
         return self.policy if self.policy else f"{self.model}@{self.backend or 'default'}"
 
     @property
-    def group(self) -> tuple[str, str, str]:
+    def game(self) -> str:
+        """The KSPDG game of the scenario (pe1, lbg1, sb1): an operator flies one game."""
+        import sim
+
+        return sim.game_of(self.scenario)
+
+    @property
+    def group(self) -> tuple[str, str, str, str]:
         """Episodes that share one loaded model (and one worker process)."""
         return (self.subject, self.strategy if self.mode == "constrained" else f"{self.strategy}/{self.mode}",
-                self.profile.name)
+                self.profile.name, self.game)
 
     @property
     def key(self) -> str:
         """Unique within a study and stable across reruns: what resume matches on. The default
-        mode is left out, so results made before modes were an axis keep their keys."""
-        return "|".join([*self.group, self.scenario, str(self.seed)])
+        mode is left out, so results made before modes were an axis keep their keys (and the game,
+        which the scenario names)."""
+        return "|".join([*self.group[:3], self.scenario, str(self.seed)])
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -112,8 +120,8 @@ class Study:
         """Whether any job's profile charges calibrated latency."""
         return any(j.profile.latency == "calibrated" for j in self.jobs)
 
-    def groups(self) -> dict[tuple[str, str, str], list[Job]]:
-        out: dict[tuple[str, str, str], list[Job]] = {}
+    def groups(self) -> dict[tuple[str, str, str, str], list[Job]]:
+        out: dict[tuple[str, str, str, str], list[Job]] = {}
         for j in self.jobs:
             out.setdefault(j.group, []).append(j)
         return out
@@ -160,7 +168,7 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     scenarios = data.get("scenarios")
     _require(isinstance(scenarios, list) and scenarios, where, "scenarios must be a non-empty list, e.g. [\"pe1_e3_i3\"]")
     for s in scenarios:
-        _require(s in sim.SCENARIOS, where, f"unknown scenario {s!r}; valid: {', '.join(sim.SCENARIOS)}")
+        _require(s in sim.ALL_SCENARIOS, where, f"unknown scenario {s!r}; valid: {', '.join(sim.ALL_SCENARIOS)}")
     seeds = data.get("seeds", 1)
     if isinstance(seeds, int) and not isinstance(seeds, bool):
         _require(seeds >= 1, where, "seeds must be >= 1 (a count) or a list of integers")
@@ -179,9 +187,13 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
              'e.g. skip = [{ model = "smollm2-135m", mode = "free" }]')
     strategies = data.get("strategies", ["augmented+fewshot"])
     _require(isinstance(strategies, list) and strategies, where, "strategies must be a non-empty list")
+    from agent import games
+
     for s in strategies:
         try:
-            parse(s)
+            strat = parse(s)
+            for game in sorted({sim.game_of(sc) for sc in scenarios}) if data.get("models") else ():
+                games.check_strategy(strat, game)  # e.g. cot is the pe1 paper's
         except StrategyError as exc:
             raise StudyError(f"{where}: {exc}") from None
     run = data.get("run", {})

@@ -59,17 +59,19 @@ def _operator(job: dict[str, Any]) -> Any:
 
     run = job["run"]
     if job["policy"]:
-        return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)))
+        return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)),
+                              scenario=job["scenario"])
     options = {"text_chars": int(run["text_chars"])} if "text_chars" in run else {}
-    return build_operator(model=job["model"], backend=job["backend"], strategy=job["strategy"],
+    return build_operator(model=job["model"], backend=job["backend"], strategy=job["strategy"], scenario=job["scenario"],
                           mode=job.get("mode") or run.get("mode", "constrained"),
                           threads=job["profile"]["threads"] or os.cpu_count(),
                           n_ctx=job["profile"]["n_ctx"], max_tokens=run.get("max_tokens"),
                           temperature=float(run.get("temperature", 0.0)), **options)
 
 
-def distance_series(transcript: Path) -> dict[str, list[float]]:
-    """Mission time and distance at every step, so reports can plot without the transcripts."""
+def distance_series(transcript: Path, spacing: float = 1.0) -> dict[str, list[float]]:
+    """Mission time and distance about every `spacing` seconds of the steps (the closest and the last
+    step always kept), so reports can plot without the transcripts and records stay small."""
     import numpy as np
 
     from agent import transcript as tr
@@ -77,7 +79,12 @@ def distance_series(transcript: Path) -> dict[str, list[float]]:
 
     obs = steps_array(tr.read(transcript))
     d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
-    return {"t": [round(float(x), 2) for x in obs[:, 0]], "distance": [round(float(x), 2) for x in d]}
+    keep, last = [], -np.inf
+    for i, t in enumerate(obs[:, 0]):
+        if t - last >= spacing - 1e-9 or i == len(d) - 1 or i == int(d.argmin()):
+            keep.append(i)
+            last = t
+    return {"t": [round(float(obs[i, 0]), 2) for i in keep], "distance": [round(float(d[i]), 2) for i in keep]}
 
 
 def _loads_uncapped(job: dict[str, Any]) -> bool:
@@ -116,7 +123,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
     try:
         limit_memory(gib)
         import sim
-        from agent.loop import run_episode
+        from agent.loop import DEFAULT_ACTION_DURATION, run_episode
 
         load_start = time.perf_counter()
         operator = _operator(jobs[0])
@@ -154,6 +161,7 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
             if latency == "calibrated" and cost_model is None:  # a baseline: its decisions cost no model time
                 latency = "none"
             result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
+                                 action_duration=float(run.get("action_duration", DEFAULT_ACTION_DURATION)),
                                  burn=run.get("burn"), latency=latency,
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
                                  scenario=job["scenario"], cost_model=cost_model)
