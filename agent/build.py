@@ -10,6 +10,10 @@ from typing import Any
 DEFAULT_MODEL = "smollm2-135m"
 DEFAULT_SCENARIO = "pe1_e3_i3"
 DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU
+# Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
+# ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
+MODES = ("constrained", "text", "free")
+DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
 
 
 def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
@@ -17,12 +21,13 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
                    n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
                    seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0,
                    policy_options: dict[str, Any] | None = None, scenario: str | None = None,
-                   game: str | None = None) -> Any:
+                   game: str | None = None, text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
     """An operator from CLI-style choices: a baseline policy, or a model behind a backend.
 
     `strategy` None: the one a tuned model's models.toml entry names (what it was trained on),
     else DEFAULT_STRATEGY. `scenario` (or `game`: pe1, lbg1, sb1) picks the KSPDG game it flies;
-    pe1 when neither is given.
+    pe1 when neither is given. `mode` "text" is constrained decoding with a line of free text (at
+    most `text_chars`) before the call.
     """
     from agent import games
 
@@ -36,6 +41,8 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     from agent.operator import LLMOperator
     from agent.strategies import parse
 
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
     import backends
 
     if strategy is None:
@@ -45,5 +52,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     games.check_strategy(strat, game)
 
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
-    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode=mode, **overrides)
-    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed, game=game)
+    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode="constrained" if mode == "text" else mode,
+                           **overrides)
+    return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed, game=game,
+                       text_chars=text_chars if mode == "text" else 0)

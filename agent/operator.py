@@ -58,6 +58,8 @@ class OperatorDecision:
     prompt_tokens: int = 0
     cached_tokens: int = 0
     completion_tokens: int = 0
+    forced_tokens: int = 0  # of completion_tokens, those the grammar forced (appended without sampling)
+    cpu_s: float | None = None  # CPU time of the deciding thread (a 1-thread model's latency, free of other load)
     label: dict[str, Any] | None = None  # an expert's action for the same observation (DAgger), if asked
 
 
@@ -101,18 +103,27 @@ class LLMOperator:
                  max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = 0,
                  reasoning_max_chars: int = 160, context_budget: int | None = None,
                  max_turns: int | None = None, fewshot: FewShotSchedule | None = None,
-                 horizon: float = DEFAULT_HORIZON, game: str | games.Game | None = None) -> None:
+                 horizon: float = DEFAULT_HORIZON, game: str | games.Game | None = None,
+                 text_chars: int = 0) -> None:
         from grammars import action_format
 
         self.backend = backend
         self.strategy = parse(strategy)
         self.game = games.get(game)  # what the observations are and how they are worded (pe1 by default)
         games.check_strategy(self.strategy, self.game)
+        free = getattr(backend, "mode", "constrained") == "free"
+        # text_chars > 0, constrained: a line of free text (at most that long) before the call, as
+        # the paper's replies and the few-shot ones are written; the grammar still makes the call valid.
+        self.text_chars = 0 if free else int(text_chars)
         self.format = action_format(self.strategy.action_name, reasoning=self.strategy.wants_reasoning,
-                                    reasoning_max_chars=reasoning_max_chars)
+                                    reasoning_max_chars=reasoning_max_chars, preamble_max_chars=self.text_chars)
+        # the hand-written replies keep one shape in every mode: their text, a newline, the call
+        self.call_format = action_format(self.strategy.action_name, reasoning=self.strategy.wants_reasoning,
+                                         reasoning_max_chars=reasoning_max_chars)
         # None: the backend's safe budget for the format (what the grammar can emit; 256 in free mode).
         self.max_tokens = max_tokens
-        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0))
+        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0)
+                                 + self.text_chars // 2)
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon
@@ -126,9 +137,16 @@ class LLMOperator:
         self.reset()
 
     def reset(self) -> None:
-        """A fresh conversation for a new episode."""
+        """A fresh conversation and a cold cache for a new episode.
+
+        The cache goes too, so an episode's token counts (and so its calibrated latency) never
+        depend on which episode the same process flew before it.
+        """
+        reset_cache = getattr(self.backend, "reset_cache", None)
+        if callable(reset_cache):
+            reset_cache()
         free = getattr(self.backend, "mode", "constrained") == "free"
-        system = self.game.system_prompt(self.strategy, self.format.instructions if free else None)
+        system = self.game.system_prompt(self.strategy, self.format.instructions if free or self.text_chars else None)
         self.conversation = Conversation(system, self.backend.count_tokens, budget=self.context_budget,
                                          max_turns=self.max_turns)
         self._pending_correction: str | None = None
@@ -136,11 +154,16 @@ class LLMOperator:
         if self.fewshot:
             self.fewshot.reset()
 
+    @property
+    def mode(self) -> str:
+        """The reply mode: "constrained" (the call only), "text" (text, then the call) or "free"."""
+        return "text" if self.text_chars else getattr(self.backend, "mode", "constrained")
+
     def describe(self) -> dict[str, Any]:
         """What produced the decisions, for results and transcripts (never a secret)."""
         info = dict(self.backend.describe()) if hasattr(self.backend, "describe") else {}
-        info.update(strategy=self.strategy.name, game=self.game.name, action_format=self.format.name,
-                    mode=getattr(self.backend, "mode", "constrained"), max_tokens=self.max_tokens,
+        info.update(strategy=self.strategy.name, game=self.game.name, action_format=self.format.name, mode=self.mode,
+                    text_chars=self.text_chars or None, max_tokens=self.max_tokens,
                     temperature=self.temperature, seed=self.seed)
         return info
 
@@ -174,12 +197,15 @@ class LLMOperator:
 
     def _ask(self, messages: list[dict[str, str]], user: str) -> OperatorDecision:
         """One backend call; a reply without a valid action is a failed decision (command None)."""
+        cpu_start = time.thread_time()
         decision = self.backend.decide(messages, self.format, max_tokens=self.max_tokens,
                                        temperature=self.temperature, seed=self.seed)
+        cpu_s = time.thread_time() - cpu_start
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]
         common = dict(source="model", latency_s=decision.latency_s, text=decision.text, new_messages=new,
                       prompt_tokens=decision.prompt_tokens, cached_tokens=decision.cached_tokens,
-                      completion_tokens=decision.completion_tokens)
+                      completion_tokens=decision.completion_tokens, forced_tokens=decision.forced_tokens,
+                      cpu_s=cpu_s)
         if decision.action is None:
             return OperatorDecision(command=None, error=decision.error or "no valid action in the reply", **common)
         return OperatorDecision(command=command_from_action(decision.action), action=action_dict(decision.action), **common)
@@ -194,7 +220,7 @@ class LLMOperator:
         with_reasoning = self.strategy.wants_reasoning
         action = ThrottleAction(throttle=tuple(round(float(x), 2) for x in throttle),
                                 reasoning=reasoning if with_reasoning else None)
-        text = self.format.serialise(action)
+        text = self.call_format.serialise(action)
         if not with_reasoning:
             text = reasoning + "\n" + text
         self.conversation.add("assistant", text, pinned=True)

@@ -28,16 +28,19 @@ def _rows(report: str, heading: str) -> list[list[str]]:
 
 def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
     onboard = load(ROOT / "studies/onboard.toml")
-    assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0
-    models = {j.model for j in onboard.jobs if j.model}
-    assert models == {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
+    assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0 and onboard.profile.latency == "calibrated"
+    models = {(j.model, j.profile.memory_gib) for j in onboard.jobs if j.model}
+    assert models == {("smollm2-135m", 2.0), ("gemma3-270m", 2.0), ("qwen2.5-coder-0.5b", 2.0),
+                      ("qwen2.5-coder-1.5b", 2.0), ("qwen2.5-coder-1.5b", 4.0)}
     assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
-    assert len(onboard.jobs) == (4 + 3) * 4 * 5
+    assert len(onboard.jobs) == (5 + 3) * 4 * 10 and len({j.key for j in onboard.jobs}) == len(onboard.jobs)
+    assert onboard.calibration_dir == str(ROOT / "results" / "calibration")
+    local = {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
     for game, scenarios in (("lbg1", {"lbg1_lg0_i2", "lbg1_lg1_i2", "lbg1_lg2_i2"}),
                             ("sb1", {"sb1_e1_i2", "sb1_e1_i3", "sb1_e1_i5"})):
         study = load(ROOT / f"studies/{game}.toml")
         assert study.profile.name == "onboard" and {j.scenario for j in study.jobs} == scenarios
-        assert {j.model for j in study.jobs if j.model} == models and len(study.jobs) == (4 + 3) * 3 * 5
+        assert {j.model for j in study.jobs if j.model} == local and len(study.jobs) == (4 + 3) * 3 * 5
     paper = load(ROOT / "studies/paper.toml")
     assert {j.strategy for j in paper.jobs if j.model} >= {"augmented", "augmented+fewshot", "cot", "finetuned", "baseline"}
     assert len({j.key for j in paper.jobs}) == len(paper.jobs)
@@ -146,8 +149,42 @@ def test_a_memory_cap_too_small_for_the_model_is_an_out_of_memory_row_and_the_st
     assert "out of memory" in report
 
 
+WALL_CLOCK = {"latency_mean", "latency_p50", "latency_p95", "latency_max", "wall_time", "latency_fit"}
+
+
+@pytest.mark.slow
+def test_a_calibrated_study_calibrates_once_and_reruns_to_the_last_digit(tmp_path):
+    data = {"name": "cal", "models": ["smollm2-135m"], "strategies": ["compact+fewshot"], "scenarios": ["pe1_e1_i3"],
+            "seeds": 2, "profiles": {"cal": {"threads": 1, "memory_gib": 2.0, "n_ctx": 2048, "latency": "calibrated"}},
+            "profile": "cal", "env": {"episode_timeout": 30.0},
+            "calibration": {"dir": str(tmp_path / "costs"), "workload": "quick"}}
+    study = build(data, "cal.toml")
+    first = run_study(study, tmp_path / "first", workers=1).records()
+    cost_file = tmp_path / "costs" / "smollm2-135m@cal.json"
+    stored = json.loads(cost_file.read_text())
+    assert stored["profile"]["threads"] == 1 and stored["clock"] == "thread_cpu"
+    assert len(stored["samples"]) >= 8 and stored["machine"]["cpu"] and len(stored["meta"]["load_average_before"]) == 3
+    assert all(v >= 0 for v in stored["coefficients_ms"].values()) and stored["coefficients_ms"]["new_prompt_tokens"] > 0
+    before = (cost_file.read_bytes(), cost_file.stat().st_mtime_ns)
+
+    second = run_study(study, tmp_path / "second", workers=1).records()
+    assert (cost_file.read_bytes(), cost_file.stat().st_mtime_ns) == before  # reused, never re-measured
+    assert set(first) == set(second) and all(r["status"] == "ok" for r in first.values())
+    for key, rec in first.items():
+        a, b = rec["result"], second[key]["result"]
+        assert {k: v for k, v in a.items() if k not in WALL_CLOCK} == {k: v for k, v in b.items() if k not in WALL_CLOCK}
+        assert rec["series"] == second[key]["series"]
+        assert rec["cost_model"]["digest"] == second[key]["cost_model"]["digest"]
+    seed0, seed1 = (first[f"smollm2-135m@default|compact+fewshot|cal|pe1_e1_i3|{s}"]["result"] for s in (0, 1))
+    assert seed0["charged_latency_total"] != seed1["charged_latency_total"]  # the seeds' jitter differs
+
+    report = write_report(tmp_path / "first").read_text()
+    assert "## Latency cost models" in report and "file not found" not in report
+    assert "## Is the difference significant?" not in report  # no baseline, no second model: nothing to compare
+
+
 def test_report_columns_say_which_closest_approach_they_show_and_old_records_stay_honest(tmp_path):
-    from agent.compare.report import aggregate
+    from agent.compare.report import aggregate, metric_label
 
     study = build({"name": "metric", "baselines": ["naive"], "scenarios": ["pe1_e1_i3"], "seeds": 1,
                    "profile": "exact", "profiles": {"exact": {"latency": "none"}}, "run": {"action_duration": 5.0}},
@@ -159,13 +196,14 @@ def test_report_columns_say_which_closest_approach_they_show_and_old_records_sta
     report = write_report(tmp_path).read_text()
     header, row = _rows(report, "PE1_E1_I3")[:2]
     cells = dict(zip(header, row))
-    assert float(cells["avg CA, KSPDG [m]"]) == pytest.approx(res["closest_approach"], abs=0.05)
+    assert float(cells["avg [m]"]) == pytest.approx(res["closest_approach"], abs=0.05)
     assert float(cells["avg CA, continuous [m]"]) == pytest.approx(res["closest_approach_continuous"], abs=0.05)
-    assert "sampled at the end of every step the loop flew (5 s steps)" in report
+    assert "KSPDG's sampled figure" in report and "at the end of every step the loop flew (5 s steps)" in report
     # a record from before the sampled metric holds the continuous figure under closest_approach
     old = json.loads(json.dumps(records[0]))
     for k in [k for k in old["result"] if "_continuous" in k]:
         del old["result"][k]
     old["result"]["closest_approach"] = res["closest_approach_continuous"]
     (row,) = aggregate([old])["pe1_e1_i3"]
-    assert row["avg"] is None and row["best"] is None and row["avg_continuous"] == pytest.approx(res["closest_approach_continuous"])
+    assert row["avg"] == row["avg_continuous"] == pytest.approx(res["closest_approach_continuous"])
+    assert "minimum over the continuous trajectory" in metric_label([old])

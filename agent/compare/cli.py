@@ -14,10 +14,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=5, help="episodes per worker process (one model load)")
     p.add_argument("--models", help="comma-separated: replace the study's models")
     p.add_argument("--strategies", help="comma-separated: replace the study's strategies")
+    p.add_argument("--modes", help="comma-separated: replace the study's reply modes (constrained, text, free)")
     p.add_argument("--scenarios", help="comma-separated: replace the study's scenarios")
     p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
+    p.add_argument("--top", type=int, metavar="N",
+                   help="only each model's N best cells (strategy and mode, by average CA in --out's results so far) "
+                        "and the baselines: with --seeds, a second stage that adds seeds where they separate rows")
     p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
     p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
+    p.add_argument("--calibrate-only", action="store_true",
+                   help="latency = \"calibrated\": measure the missing cost models (on a quiet machine) and stop")
+    p.add_argument("--metric", default="closest_approach", choices=["closest_approach", "closest_approach_continuous"],
+                   help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
 
 
 def _study(args: argparse.Namespace) -> Any:
@@ -34,7 +42,8 @@ def _study(args: argparse.Namespace) -> Any:
             raise StudyError(f"{path}: no such study file; see studies/ for examples")
         data = tomllib.loads(path.read_text())
         where = str(path)
-    for flag, key in (("models", "models"), ("strategies", "strategies"), ("scenarios", "scenarios"), ("baselines", "baselines")):
+    for flag, key in (("models", "models"), ("strategies", "strategies"), ("modes", "modes"), ("scenarios", "scenarios"),
+                      ("baselines", "baselines")):
         value = getattr(args, flag)
         if value is not None:
             data[key] = [v.strip() for v in value.split(",") if v.strip()]
@@ -47,6 +56,23 @@ def _study(args: argparse.Namespace) -> Any:
     return build(data, where)
 
 
+def _top_cells(study: Any, out: Any, n: int) -> Any:
+    """The study cut to each model's `n` best cells in the results so far, and its baselines."""
+    from agent.compare.cells import ranked_cells
+    from agent.compare.report import aggregate
+    from agent.compare.store import ResultStore
+    from agent.compare.study import StudyError
+
+    if n < 1:
+        raise StudyError(f"--top {n}: give at least 1")
+    records = list(ResultStore(out / "results.jsonl").records().values())
+    if not records:
+        raise StudyError(f"--top needs results to rank: {out}/results.jsonl is empty; run the study first")
+    keep = {cell for cells in ranked_cells(aggregate(records)).values() for cell in cells[:n]}
+    study.jobs = [j for j in study.jobs if j.policy or (j.subject, j.strategy, j.mode, j.profile.name) in keep]
+    return study
+
+
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study, then write the report."""
     from pathlib import Path
@@ -55,11 +81,24 @@ def run(args: argparse.Namespace) -> int:
     from agent.compare.runner import run_study
 
     if args.report:
-        path = write_report(args.report)
+        path = write_report(args.report, metric=args.metric)
         print(f"report: {path}")
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    if args.top is not None:
+        study = _top_cells(study, out, args.top)
+    if args.calibrate_only:
+        from agent.compare import calibration
+
+        if not study.calibrated:
+            print(f"{study.name}: profile {study.profile.name!r} does not use latency 'calibrated'; nothing to calibrate")
+            return 0
+        costs = calibration.prepare(study, out, on_start=lambda name: print(f"calibrating {name} ...", flush=True))
+        for name, why in costs.errors.items():
+            print(f"{name}: {why}")
+        print(f"cost models in {costs.dir}")
+        return 0
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -80,6 +119,6 @@ def run(args: argparse.Namespace) -> int:
             progress.update(task, completed=done, total=total, last=last)
 
         run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress)
-    path = write_report(out, title=study.name)
+    path = write_report(out, title=study.name, metric=args.metric)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
     return 0

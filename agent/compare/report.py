@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import tomllib
 from collections import defaultdict
 from importlib import resources
@@ -17,29 +16,42 @@ from typing import Any
 
 import numpy as np
 
+from agent.compare import findings
+from agent.compare.cells import fmt as _fmt, job_mode, label as _label, name as _name, several_modes, several_profiles
 from agent.compare.store import ResultStore
 
 COLUMNS = [
-    ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
-    ("best", "best CA, KSPDG [m]"), ("avg", "avg CA, KSPDG [m]"), ("std", "std [m]"),
-    ("avg_continuous", "avg CA, continuous [m]"), ("speed", "speed at CA [m/s]"),
+    ("subject", "model / baseline"), ("strategy", "strategy"), ("mode", "mode"), ("episodes", "n"),
+    ("best", "best [m]"), ("avg", "avg [m]"), ("ci", "avg 95% CI [m]"), ("std", "std [m]"),
+    ("avg_continuous", "avg CA, continuous [m]"), ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
     ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
+    ("charged", "charged/dec [ms]"),
     ("prompt_tokens", "prompt tok/dec"), ("completion_tokens", "completion tok/dec"),
     ("tokens_per_s", "tok/s"), ("peak_mb", "peak mem [MB]"), ("size_mb", "file [MB]"), ("params", "params"),
 ]
 
 
-def _fmt(v: Any, key: str) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if key == "failure_rate":
-        return f"{v:.1%}"
-    if key == "params":
-        return f"{v / 1e6:.0f}M" if isinstance(v, (int, float)) and v else "-"
-    if isinstance(v, float):
-        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "peak_mb", "size_mb") else f"{v:.2f}"
-    return str(v)
+METRIC = "closest_approach"
+METRICS = ("closest_approach", "closest_approach_continuous")
+
+
+def metric_value(result: dict[str, Any], metric: str = METRIC) -> float:
+    """The result's closest approach under `metric`. Records made before the simulator reported
+    KSPDG's sampled figure have only `closest_approach`, which was the continuous minimum."""
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}; choose from {', '.join(METRICS)}")
+    if metric == "closest_approach_continuous" and metric not in result:
+        return float(result["closest_approach"])
+    return float(result[metric])
+
+
+def metric_label(records: list[dict[str, Any]], metric: str = METRIC) -> str:
+    """What the CA column means for these records, in words for the report."""
+    sampled = any("closest_approach_continuous" in (r.get("result") or {}) for r in records)
+    if metric == "closest_approach_continuous" or not sampled:
+        return "the minimum over the continuous trajectory (`closest_approach_continuous`)"
+    return "KSPDG's sampled figure (`closest_approach`: distances at the end of each step, as KSPDG's get_info takes them)"
 
 
 def parameter_count(text: Any) -> float | None:
@@ -77,34 +89,43 @@ def _game_columns(scenario: str) -> list[tuple[str, str]]:
     game = games.for_scenario(scenario)
     if not game.report_columns:
         return COLUMNS
-    pe1_metrics = {"best", "avg", "std", "speed", "fuel", "score"}
-    return COLUMNS[:3] + list(game.report_columns) + [c for c in COLUMNS[3:] if c[0] not in pe1_metrics]
+    pe1_metrics = {"best", "avg", "ci", "std", "avg_continuous", "captured", "speed", "fuel", "score"}
+    return COLUMNS[:4] + list(game.report_columns) + [c for c in COLUMNS[4:] if c[0] not in pe1_metrics]
 
 
-def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """Rows per scenario: one per (model or baseline, strategy), over its episodes."""
+def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, list[dict[str, Any]]]:
+    """Rows per scenario: one per (model or baseline, strategy, mode, profile), over its episodes."""
     from agent import games
+    from agent.compare.stats import mean_interval, wilson_interval
 
-    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    groups: dict[tuple[str, str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for rec in records:
         job = rec["job"]
-        groups[(job["scenario"], job["subject"], job["strategy"], job["profile"]["name"])].append(rec)
+        groups[(job["scenario"], job["subject"], job["strategy"], job_mode(job), job["profile"]["name"])].append(rec)
     out: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for (scenario, subject, strategy, profile), recs in sorted(groups.items()):
+    for (scenario, subject, strategy, mode, profile), recs in sorted(groups.items()):
         ok = [r for r in recs if r["status"] == "ok"]
-        row: dict[str, Any] = {"scenario": scenario, "subject": subject, "strategy": strategy, "profile": profile,
+        row: dict[str, Any] = {"scenario": scenario, "subject": subject, "strategy": strategy, "mode": mode,
+                               "profile": profile,
                                "episodes": len(ok), "status": "ok" if ok else recs[-1]["status"],
                                "error": None if ok else recs[-1].get("error")}
         row.update(_meta(ok[0] if ok else recs[-1]))
         if ok:
+            ok = sorted(ok, key=lambda r: r["job"]["seed"])
             res = [r["result"] for r in ok]
-            ca, cont = _closest(res)
+            ca = np.array([metric_value(r, metric) for r in res])
+            cont = np.array([metric_value(r, "closest_approach_continuous") for r in res])
+            captures = sum(bool(r["captured"]) for r in res)
+            _, ci_low, ci_high = mean_interval(ca)
             decisions = sum(r["decisions"] for r in res)
             asked = sum(r["decisions"] - r["fewshot_decisions"] for r in res)
             latency_total = sum(r["latency_mean"] * (r["decisions"] - r["fewshot_decisions"]) for r in res)
             new_tokens = sum(r["prompt_tokens"] - r["cached_tokens"] + r["completion_tokens"] for r in res)
             row.update(
                 best=float(ca.min()), avg=float(ca.mean()), std=float(ca.std(ddof=1)) if len(ca) > 1 else 0.0,
+                ci=(ci_low, ci_high), captured=(captures, len(res), *wilson_interval(captures, len(res))[1:]),
+                values=[float(x) for x in ca], seeds=[r["job"]["seed"] for r in ok],
+                charged=sum(r["charged_latency_total"] for r in res) / max(asked, 1) * 1000,
                 avg_continuous=float(cont.mean()),
                 speed=float(np.mean([r["closest_approach_speed"] for r in res])),
                 fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
@@ -114,6 +135,8 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                 p50=float(np.median([r["latency_p50"] for r in res])) * 1000,
                 p95=float(np.max([r["latency_p95"] for r in res])) * 1000,
                 prompt_tokens=sum(r["prompt_tokens"] for r in res) / max(asked, 1),
+                new_prompt_tokens=sum(r["prompt_tokens"] - r["cached_tokens"] for r in res) / max(asked, 1),
+                asked=asked, failed=sum(r["failures"] for r in res),
                 completion_tokens=sum(r["completion_tokens"] for r in res) / max(asked, 1),
                 tokens_per_s=new_tokens / latency_total if latency_total > 0 and new_tokens else None,
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
@@ -122,21 +145,11 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
             game = games.for_scenario(scenario)
             if game.summarise is not None:  # the game's own metrics (KSPDG's keys) replace pe1's
                 row.update(game.summarise(res))
-            elif np.isnan(ca).any():  # recorded before the sampled metric: only the continuous one is known
-                row.update(best=None, avg=None, std=None, speed=None, score=None)
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
-                for k in ("failure_rate", "prompt_tokens", "completion_tokens", "tokens_per_s"):
+                for k in ("failure_rate", "prompt_tokens", "new_prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
         out[scenario].append(row)
     return dict(out)
-
-
-def _closest(results: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
-    """KSPDG's sampled and the continuous closest approach of each episode. Records made before the
-    simulator reported both hold the continuous figure under `closest_approach`: sampled is nan."""
-    sampled = [r["closest_approach"] if "closest_approach_continuous" in r else float("nan") for r in results]
-    cont = [r.get("closest_approach_continuous", r["closest_approach"]) for r in results]
-    return np.array(sampled, dtype=float), np.array(cont, dtype=float)
 
 
 def published_rows() -> list[dict[str, Any]]:
@@ -145,20 +158,16 @@ def published_rows() -> list[dict[str, Any]]:
     return data["row"]
 
 
-def _name(subject: str) -> str:
-    """`smollm2-135m@default` -> `smollm2-135m` (the backend is named only when it was chosen)."""
-    return subject.removesuffix("@default")
-
-
-def _table(rows: list[dict[str, Any]], columns: list[tuple[str, str]] = COLUMNS) -> list[str]:
+def _table(rows: list[dict[str, Any]], columns: list[tuple[str, str]] = COLUMNS, show_profile: bool = False) -> list[str]:
     lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
     for row in rows:
+        name = _name(row["subject"]) + (f" [{row['profile']}]" if show_profile else "")
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
-            cells = [_name(row["subject"]), row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
+            cells = [name, row["strategy"], row["mode"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
             cells += ["-"] * (len(columns) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
-            cells = [_name(row["subject"])] + [_fmt(row.get(k), k) for k, _ in columns[1:]]
+            cells = [name] + [_fmt(row.get(k), k) for k, _ in columns[1:]]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -187,7 +196,7 @@ def _published_table(scenario: str | None) -> list[str]:
             + lines)
 
 
-def write_report(out_dir: str | Path, title: str | None = None) -> Path:
+def write_report(out_dir: str | Path, title: str | None = None, metric: str = METRIC) -> Path:
     """Write report.md, results.csv and plots/ from the results file in `out_dir`."""
     out = Path(out_dir)
     store = ResultStore(out / "results.jsonl")
@@ -195,28 +204,36 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     if not records:
         raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
     _write_csv(records, out / "results.csv")
-    tables = aggregate(records)
+    tables = aggregate(records, metric)
     plots = write_plots(records, tables, out / "plots", ylabel=_primary_label(tables))
     env = records[-1].get("environment", {})
     study = title or records[-1].get("study", out.name)
-    profile = records[-1]["job"]["profile"]
+    profiles = {r["job"]["profile"]["name"]: r["job"]["profile"] for r in records}
+
+    def describe(p: dict[str, Any]) -> str:
+        return (f"profile `{p['name']}` ({p['threads'] or 'all'} thread(s) per model, memory cap "
+                f"{str(p['memory_gib']) + ' GiB' if p['memory_gib'] else 'none'}, context {p['n_ctx']}, "
+                f"latency {p['latency']})")
+
     lines = [f"# Study: {study}", "",
-             f"{len(records)} episodes; profile `{profile['name']}` ({profile['threads'] or 'all'} thread(s) per model, "
-             f"memory cap {str(profile['memory_gib']) + ' GiB' if profile['memory_gib'] else 'none'}, "
-             f"context {profile['n_ctx']}, latency {profile['latency']}). "
+             f"{len(records)} episodes; " + "; ".join(describe(p) for p in profiles.values()) + ". "
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
-             "Closest approach (CA) in metres. \"KSPDG\" columns are KSPDG's figure: the distance sampled at the end "
-             f"of every step the loop flew ({_durations(records)}), as KSPDG's get_info samples it and as the "
-             "published rows report it; speed, score and fuel are taken at that sample. \"continuous\" is the "
-             "minimum over the whole trajectory, between steps too. Latency per model decision; failure rate = "
-             "replies without a valid action over model decisions; tok/s = new prompt plus completion tokens "
-             "per second of model time.", ""]
+             f"Closest approach (CA) in metres: {metric_label(records, metric)}, at the end of every step the "
+             f"loop flew ({_durations(records)}); \"continuous\" is the minimum over the whole trajectory, "
+             "between steps too. avg with its bootstrap 95% interval over seeds; captured = episodes ending "
+             "within 5 m, with the Wilson 95% interval; latency per model decision as measured (wall), "
+             "charged/dec = mission time charged per model decision; failure rate = replies without a valid "
+             "action over model decisions; tok/s = new prompt plus completion tokens per second of model time.", ""]
     if any(not s.startswith("pe1") for s in tables):  # the other games' columns are KSPDG's own figures
         lines += ["lbg1 and sb1 columns are KSPDG's metrics as its get_info samples them (at reset and at "
                   "every step's end): closest approaches, captures and score; sb1's score is the reward "
                   "integral, higher is better.", ""]
+    lines += findings.summary_section(tables)
     for scenario, rows in tables.items():
-        lines += [f"## {scenario.upper()}", ""] + _table(rows, _game_columns(scenario)) + _published_table(scenario) + [""]
+        lines += ([f"## {scenario.upper()}", ""] + _table(rows, _game_columns(scenario), several_profiles(tables))
+                  + _published_table(scenario) + [""])
+    lines += findings.paper_section(tables) + findings.grammar_section(tables)
+    lines += findings.comparison_section(tables) + findings.power_section(tables) + findings.cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
     pk = env.get("packages", {})
@@ -299,10 +316,12 @@ def write_plots(records: list[dict[str, Any]], tables: dict[str, list[dict[str, 
 
     folder.mkdir(parents=True, exist_ok=True)
     by_subject: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    show, modes = several_profiles(tables), several_modes(tables)
     for rows in tables.values():
         for row in rows:
             if row["status"] == "ok":
-                by_subject[f"{_name(row['subject'])} {row['strategy']}".replace(" -", "")].append(row)
+                key = (row["subject"], row["strategy"], row["mode"], row["profile"])
+                by_subject[_label(key, show, modes)].append(row)
     names = sorted(by_subject)
     avg_ca = [float(np.mean([r["avg"] for r in by_subject[n]])) for n in names]
     p50 = [max(float(np.median([r["p50"] for r in by_subject[n]])), 0.01) for n in names]
@@ -361,6 +380,8 @@ def _series(rec: dict[str, Any], root: Path) -> tuple[Any, Any] | None:
 def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Path:
     """Distance over time, one line per model or baseline, for the first scenario and seed run."""
     ok = [r for r in records if r["status"] == "ok"]
+    several_profiles = len({r["job"]["profile"]["name"] for r in ok}) > 1
+    several_modes = len({job_mode(r["job"]) for r in ok} - {"-"}) > 1
     fig, ax = plt.subplots(figsize=(8, 5))
     if ok:
         scenario, seed = ok[0]["job"]["scenario"], min(r["job"]["seed"] for r in ok)
@@ -369,7 +390,9 @@ def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Pat
                 continue
             series = _series(r, folder.parent)
             if series is not None:
-                ax.plot(*series, label=f"{_name(r['job']['subject'])} {r['job']['strategy']}".replace(" -", ""))
+                job = r["job"]
+                ax.plot(*series, label=_label((job["subject"], job["strategy"], job_mode(job), job["profile"]["name"]),
+                                              several_profiles, several_modes))
         ax.set_title(f"{scenario}, seed {seed}")
     ax.set_yscale("log")
     ax.set_xlabel("mission time [s]")

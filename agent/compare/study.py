@@ -4,14 +4,19 @@ A study expands into `Job`s, one per episode, each with a stable `key`, so a rer
 its results file already holds and a report can group rows without guessing.
 
     name = "onboard"
-    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" }]
+    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
+              { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" }]   # a model's own profile
     strategies = ["augmented+fewshot"]
+    modes = ["constrained", "text", "free"]   # reply modes (default: [run] mode, else constrained)
+    skip = [{ model = "smollm2-135m", mode = "free" }]   # cells not worth flying (any fields, lists allowed)
     baselines = ["naive", "predictive", "lambert"]
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
     seeds = 5                      # or a list: [0, 1, 2]
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
     [env]                          # simulator options, e.g. episode_timeout = 240
     [run]                          # interval, burn, action_duration, mode, on_failure, max_tokens
+    [calibration]                  # latency = "calibrated": where cost models are kept, which workload
+    dir = "../results/calibration" # relative to this file (default: <results folder>/calibration)
 """
 from __future__ import annotations
 
@@ -28,9 +33,11 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
     "ground": {"threads": 0, "memory_gib": 0.0, "n_ctx": 4096, "latency": "measured"},
 }
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
-RUN_KEYS = {"interval", "burn", "action_duration", "mode", "on_failure", "max_tokens", "temperature"}
-TOP_KEYS = {"name", "description", "models", "strategies", "baselines", "scenarios", "seeds", "profile",
-            "profiles", "env", "run"}
+RUN_KEYS = {"interval", "burn", "action_duration", "mode", "on_failure", "max_tokens", "temperature", "text_chars"}
+TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines", "scenarios", "seeds", "profile",
+            "profiles", "env", "run", "calibration", "skip"}
+SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
+CALIBRATION_KEYS = {"dir", "workload"}
 
 
 class StudyError(ValueError):
@@ -62,6 +69,7 @@ class Job:
     model: str | None = None
     backend: str | None = None
     policy: str | None = None
+    mode: str = "constrained"  # reply mode of a model: constrained, text or free
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
@@ -80,12 +88,15 @@ class Job:
     @property
     def group(self) -> tuple[str, str, str, str]:
         """Episodes that share one loaded model (and one worker process)."""
-        return (self.subject, self.strategy, self.profile.name, self.game)
+        return (self.subject, self.strategy if self.mode == "constrained" else f"{self.strategy}/{self.mode}",
+                self.profile.name, self.game)
 
     @property
     def key(self) -> str:
-        """Unique within a study and stable across reruns: what resume matches on."""
-        return "|".join([self.subject, self.strategy, self.profile.name, self.scenario, str(self.seed)])
+        """Unique within a study and stable across reruns: what resume matches on. The default
+        mode is left out, so results made before modes were an axis keep their keys (and the game,
+        which the scenario names)."""
+        return "|".join([*self.group[:3], self.scenario, str(self.seed)])
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -101,6 +112,13 @@ class Study:
     jobs: list[Job]
     profile: Profile
     description: str = ""
+    calibration_dir: str | None = None  # None: <results folder>/calibration
+    calibration_workload: str = "standard"
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether any job's profile charges calibrated latency."""
+        return any(j.profile.latency == "calibrated" for j in self.jobs)
 
     def groups(self) -> dict[tuple[str, str, str, str], list[Job]]:
         out: dict[tuple[str, str, str, str], list[Job]] = {}
@@ -121,13 +139,14 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
     _require(isinstance(merged["threads"], int) and merged["threads"] >= 0, where, f"profile {name!r}: threads must be an integer >= 0 (0 = all cores)")
     _require(isinstance(merged["memory_gib"], (int, float)) and merged["memory_gib"] >= 0, where, f"profile {name!r}: memory_gib must be a number >= 0 (0 = no cap)")
     _require(isinstance(merged["n_ctx"], int) and merged["n_ctx"] >= 256, where, f"profile {name!r}: n_ctx must be an integer >= 256")
-    from agent.loop import parse_latency
+    from agent.loop import check_latency
 
     try:
-        parse_latency(merged["latency"])
+        latency = check_latency(merged["latency"])
     except ValueError as exc:
         raise StudyError(f"{where}: profile {name!r}: {exc}") from None
-    return Profile(name, int(merged["threads"]), float(merged["memory_gib"]), int(merged["n_ctx"]), str(merged["latency"]))
+    latency = merged["latency"] if isinstance(latency, float) else latency
+    return Profile(name, int(merged["threads"]), float(merged["memory_gib"]), int(merged["n_ctx"]), str(latency))
 
 
 def build(data: dict[str, Any], where: str = "<study>") -> Study:
@@ -156,6 +175,16 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         seeds = list(range(seeds))
     _require(isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds), where, "seeds must be a count or a list of integers")
 
+    from agent.build import MODES
+
+    run_mode = data.get("run", {}).get("mode", "constrained") if isinstance(data.get("run"), dict) else "constrained"
+    modes = data.get("modes", [run_mode])
+    _require(isinstance(modes, list) and modes and all(m in MODES for m in modes), where,
+             f"modes must be a non-empty list of {', '.join(MODES)}")
+    skip = data.get("skip", [])
+    _require(isinstance(skip, list) and all(isinstance(x, dict) and x and set(x) <= SKIP_KEYS for x in skip), where,
+             f"skip must be a list of tables matching on {', '.join(sorted(SKIP_KEYS))}, "
+             'e.g. skip = [{ model = "smollm2-135m", mode = "free" }]')
     strategies = data.get("strategies", ["augmented+fewshot"])
     _require(isinstance(strategies, list) and strategies, where, "strategies must be a non-empty list")
     from agent import games
@@ -171,31 +200,54 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     _require(isinstance(run, dict) and not (set(run) - RUN_KEYS), where, f"[run] allows only {', '.join(sorted(RUN_KEYS))}")
     env = data.get("env", {})
     _require(isinstance(env, dict), where, "[env] must be a table of simulator options")
+    calibration = data.get("calibration", {})
+    _require(isinstance(calibration, dict) and not (set(calibration) - CALIBRATION_KEYS), where,
+             f"[calibration] allows only {', '.join(sorted(CALIBRATION_KEYS))}")
+    from agent.compare.calibration import WORKLOADS
+
+    workload = calibration.get("workload", "standard")
+    _require(workload in WORKLOADS, where, f"[calibration] workload {workload!r} is unknown; choose from {', '.join(WORKLOADS)}")
+    cal_dir = calibration.get("dir")
+    if cal_dir is not None:
+        _require(isinstance(cal_dir, str) and cal_dir, where, "[calibration] dir must be a folder path")
+        base = Path(where).parent if Path(where).suffix == ".toml" else Path.cwd()
+        cal_dir = str((base / Path(cal_dir).expanduser()).resolve())
 
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None))
+            models.append((m, None, profile))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend"}, where,
-                     "each model is a name or { name = ..., backend = ... }")
-            models.append((m["name"], m.get("backend")))
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile"}, where,
+                     "each model is a name or { name = ..., backend = ..., profile = ... }")
+            mp = m.get("profile", pname)
+            _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
+            models.append((m["name"], m.get("backend"), profiles[mp]))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
 
     jobs = []
-    for model, backend in models:
+    def skipped(**fields: str) -> bool:
+        return any(all(fields[k] in (v if isinstance(v, list) else [v]) for k, v in rule.items()) for rule in skip)
+
+    for model, backend, model_profile in models:
         for strat in strategies:
-            for sc in scenarios:
-                for seed in seeds:
-                    jobs.append(Job(sc, seed, parse(strat).name, profile, model=model, backend=backend, run=run, env=env))
+            name = parse(strat).name
+            for mode in modes:
+                for sc in scenarios:
+                    if skipped(model=model, strategy=name, mode=mode, scenario=sc, profile=model_profile.name):
+                        continue
+                    for seed in seeds:
+                        jobs.append(Job(sc, seed, name, model_profile, model=model, backend=backend, mode=mode,
+                                        run=run, env=env))
     for b in baselines:
         for sc in scenarios:
             for seed in seeds:
                 jobs.append(Job(sc, seed, "-", profile, policy=b, run=run, env=env))
-    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")))
+    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")),
+                 calibration_dir=cal_dir, calibration_workload=workload)
 
 
 def load(path: str | Path) -> Study:

@@ -61,10 +61,12 @@ def _operator(job: dict[str, Any]) -> Any:
     if job["policy"]:
         return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)),
                               scenario=job["scenario"])
+    options = {"text_chars": int(run["text_chars"])} if "text_chars" in run else {}
     return build_operator(model=job["model"], backend=job["backend"], strategy=job["strategy"], scenario=job["scenario"],
-                          mode=run.get("mode", "constrained"), threads=job["profile"]["threads"] or os.cpu_count(),
+                          mode=job.get("mode") or run.get("mode", "constrained"),
+                          threads=job["profile"]["threads"] or os.cpu_count(),
                           n_ctx=job["profile"]["n_ctx"], max_tokens=run.get("max_tokens"),
-                          temperature=float(run.get("temperature", 0.0)))
+                          temperature=float(run.get("temperature", 0.0)), **options)
 
 
 def distance_series(transcript: Path, spacing: float = 1.0) -> dict[str, list[float]]:
@@ -99,7 +101,13 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
     """Fly `jobs` (same model, same profile) and put one record per episode on `queue`."""
     gib = float(jobs[0]["profile"]["memory_gib"])
     capped = gib > 0
-    base = {"worker_pid": os.getpid()}
+    base: dict[str, Any] = {"worker_pid": os.getpid()}
+    # latency = "calibrated": the runner hands the stored cost model over inside the jobs; the
+    # records keep only its identity
+    cost_data, cost_error = jobs[0].get("cost_model"), jobs[0].get("cost_model_error")
+    for job in jobs:
+        job.pop("cost_model", None)
+        job.pop("cost_model_error", None)
 
     def send(job: dict[str, Any], status: str, **fields: Any) -> None:
         queue.put({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
@@ -129,6 +137,16 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         for job in jobs:
             send(job, status, error=error)
         return
+    cost_model = None
+    if jobs[0]["profile"]["latency"] == "calibrated" and jobs[0].get("model"):
+        if cost_data is None:
+            for job in jobs:
+                send(job, "error", error=f"no cost model for latency 'calibrated': {cost_error or 'none was given'}")
+            return
+        from agent.latency import CostModel
+
+        cost_model = CostModel.from_dict(cost_data)
+        base["cost_model"] = {"file": cost_data.get("file"), "dir": cost_data.get("dir"), "digest": cost_model.digest()}
 
     for i, job in enumerate(jobs):
         if os.getppid() != parent_pid:  # the study was killed: stop, do not orphan work
@@ -139,11 +157,14 @@ def work(jobs: list[dict[str, Any]], queue: Any, out_dir: str, parent_pid: int) 
         try:
             env = sim.make(job["scenario"], **job["env"])
             run = job["run"]
+            latency = job["profile"]["latency"]
+            if latency == "calibrated" and cost_model is None:  # a baseline: its decisions cost no model time
+                latency = "none"
             result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
                                  action_duration=float(run.get("action_duration", DEFAULT_ACTION_DURATION)),
-                                 burn=run.get("burn"), latency=job["profile"]["latency"],
+                                 burn=run.get("burn"), latency=latency,
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
-                                 scenario=job["scenario"])
+                                 scenario=job["scenario"], cost_model=cost_model)
         except BaseException as exc:  # noqa: BLE001
             oom = looks_like_oom(exc, capped)
             send(job, "out_of_memory" if oom else "error", error=f"{type(exc).__name__}: {exc}"[:500],
