@@ -5,7 +5,8 @@ its results file already holds and a report can group rows without guessing.
 
     name = "onboard"
     models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
-              { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" }]   # a model's own profile
+              { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" },   # a model's own profile
+              { name = "smollm2-135m-mpc", strategies = ["tuned"] }]       # a model's own strategies
     strategies = ["augmented+fewshot"]
     modes = ["constrained", "text", "free"]   # reply modes (default: [run] mode, else constrained)
     skip = [{ model = "smollm2-135m", mode = "free" }]   # cells not worth flying (any fields, lists allowed)
@@ -216,13 +217,22 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None, profile))
+            models.append((m, None, profile, strategies))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile"}, where,
-                     "each model is a name or { name = ..., backend = ..., profile = ... }")
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile", "strategies"}, where,
+                     "each model is a name or { name = ..., backend = ..., profile = ..., strategies = [...] }")
             mp = m.get("profile", pname)
             _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
-            models.append((m["name"], m.get("backend"), profiles[mp]))
+            # a model's own strategies (a tuned model flies the prompt it was trained on)
+            own = m.get("strategies", strategies)
+            _require(isinstance(own, list) and own and all(isinstance(x, str) for x in own), where,
+                     f"model {m['name']!r}: strategies must be a non-empty list, e.g. [\"tuned\"]")
+            for x in own:
+                try:
+                    parse(x)
+                except StrategyError as exc:
+                    raise StudyError(f"{where}: model {m['name']!r}: {exc}") from None
+            models.append((m["name"], m.get("backend"), profiles[mp], own))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
@@ -232,8 +242,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     def skipped(**fields: str) -> bool:
         return any(all(fields[k] in (v if isinstance(v, list) else [v]) for k, v in rule.items()) for rule in skip)
 
-    for model, backend, model_profile in models:
-        for strat in strategies:
+    for model, backend, model_profile, model_strategies in models:
+        for strat in model_strategies:
             name = parse(strat).name
             for mode in modes:
                 for sc in scenarios:
