@@ -99,7 +99,10 @@ def summary_section(tables: Tables) -> list[str]:
         return []
     scenarios = list(tables)
     show, modes = several_profiles(tables), several_modes(tables)
-    head = (["operator"] + [f"{sc.split('_')[1].upper()} best / avg (95% CI)" for sc in scenarios]
+    short = [sc.split("_")[1].upper() for sc in scenarios]
+    if len(set(short)) < len(short):  # several initial orbits: name them too (E1 I3)
+        short = [" ".join(sc.split("_")[1:]).upper() for sc in scenarios]
+    head = (["operator"] + [f"{sh} best / avg (95% CI)" for sh in short]
             + ["avg (95% CI)", "captured", "latency p50 [ms]", "charged/dec [ms]", "peak RSS [MB]", "failed replies"])
     lines = ["## Summary", "", "Closest approach [m] per scenario, best / average with its bootstrap 95% interval over "
              "seeds; avg = the average of the scenarios' means (interval: seeds resampled within each scenario); "
@@ -215,6 +218,8 @@ def power_section(tables: Tables) -> list[str]:
     from agent.compare.stats import detectable_difference, seeds_needed
 
     cells = cells_of(tables)
+    if not cells:
+        return []
     show, modes = several_profiles(tables), several_modes(tables)
     sizes = (10.0, 25.0, 50.0)
     head = ["cell", "seeds", "spread within a scenario (sd) [m]", "difference found now (80% power) [m]"] + \

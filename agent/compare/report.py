@@ -228,12 +228,15 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
         lines += ["lbg1 and sb1 columns are KSPDG's metrics as its get_info samples them (at reset and at "
                   "every step's end): closest approaches, captures and score; sb1's score is the reward "
                   "integral, higher is better.", ""]
-    lines += findings.summary_section(tables)
+    # the summary, intervals and tests are over pe1's closest approach; the other games' tables
+    # carry their own KSPDG metrics (agent.games), averaged per cell
+    pe1 = {s: rows for s, rows in tables.items() if s.startswith("pe1")}
+    lines += findings.summary_section(pe1)
     for scenario, rows in tables.items():
         lines += ([f"## {scenario.upper()}", ""] + _table(rows, _game_columns(scenario), several_profiles(tables))
                   + _published_table(scenario) + [""])
-    lines += findings.paper_section(tables) + findings.grammar_section(tables)
-    lines += findings.comparison_section(tables) + findings.power_section(tables) + findings.cost_model_section(records, out)
+    lines += findings.paper_section(pe1) + findings.grammar_section(pe1)
+    lines += findings.comparison_section(pe1) + findings.power_section(pe1) + findings.cost_model_section(records, out)
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
     lines += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
     pk = env.get("packages", {})
