@@ -16,7 +16,8 @@ from typing import Any
 
 from grammars import gbnf
 from grammars.actions import DT, FT, RT, Action, DiscreteAction, ParseError, ThrottleAction
-from grammars.program import Choice, Lit, Num, Program, Text, TEXT_CHARS
+from grammars.free import parse_free
+from grammars.program import Choice, Lit, Num, Program, Text, clean_text
 
 __all__ = ["ActionFormat", "action_format", "NAMES", "load_text"]
 
@@ -75,13 +76,6 @@ def _format_number(x: float, decimals: int) -> str:
     return s
 
 
-def _clean_reasoning(text: str, max_chars: int) -> str:
-    """Make free text fit the reasoning grammar: ASCII, no quote or backslash, bounded."""
-    text = text.replace('"', "'").replace("\\", "/")
-    text = "".join(ch if ch in TEXT_CHARS else " " for ch in text.replace("\n", " "))
-    return re.sub(r" {2,}", " ", text).strip()[:max_chars].rstrip()
-
-
 @dataclass(frozen=True, eq=False)
 class ActionFormat:
     """A reply shape: grammar (`gbnf`), JSON schema, OpenAI tool, parsers and serialiser."""
@@ -128,7 +122,7 @@ class ActionFormat:
         """The reply text the grammar accepts for `action` (numbers rounded and clamped)."""
         head = ""
         if self.reasoning:
-            head = f'"reasoning": "{_clean_reasoning(action.reasoning or "", self.reasoning_max_chars)}", '
+            head = f'"reasoning": "{clean_text(action.reasoning or "", self.reasoning_max_chars)}", '
         if self.name == "apply_throttle":
             if not isinstance(action, ThrottleAction):
                 raise TypeError(f"apply_throttle serialises a ThrottleAction, not {type(action).__name__}")
@@ -180,8 +174,6 @@ class ActionFormat:
 
     def parse_free(self, text: str) -> Action:
         """Tolerant: find the action in free text (function-call JSON, `f({...})`, `throttles: [..]`)."""
-        from grammars.free import parse_free
-
         return parse_free(self, text)
 
 

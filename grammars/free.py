@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import json
 import re
-from typing import TYPE_CHECKING, Any, Iterator
+from typing import Any, Iterator, Protocol
 
 from grammars.actions import Action, ParseError
-
-if TYPE_CHECKING:
-    from grammars.formats import ActionFormat
+from grammars.program import clean_text
 
 __all__ = ["parse_free"]
 
@@ -27,6 +25,16 @@ _WORDS = {
     "dt": re.compile(r"\bdt\W{0,3}\s*[:=]\s*\W{0,2}(\w+)", re.I),
 }
 _DECODER = json.JSONDecoder()
+
+
+class Format(Protocol):
+    """What the parser needs of an action format (grammars.formats.ActionFormat has it)."""
+
+    name: str
+    reasoning: bool
+    reasoning_max_chars: int
+
+    def from_arguments(self, obj: Any, *, strict: bool = True) -> Action: ...
 
 
 def _loosen(text: str) -> str:
@@ -80,7 +88,7 @@ def _arguments(obj: Any, fname: str) -> Iterator[Any]:
         yield obj
 
 
-def parse_free(fmt: "ActionFormat", text: str) -> Action:
+def parse_free(fmt: Format, text: str) -> Action:
     """The last valid `fmt` action found in free text, or ParseError saying why there is none."""
     if not isinstance(text, str) or not text.strip():
         raise ParseError("empty reply")
@@ -114,8 +122,6 @@ def parse_free(fmt: "ActionFormat", text: str) -> Action:
         raise ParseError(f"no {fmt.name} call or {what} found in the reply")
     end, action = max(found, key=lambda pair: pair[0])
     if fmt.reasoning and getattr(action, "reasoning", None) is None:
-        from grammars.formats import _clean_reasoning
-
-        prose = _clean_reasoning(re.sub(r"```\w*", " ", text), fmt.reasoning_max_chars)
+        prose = clean_text(re.sub(r"```\w*", " ", text), fmt.reasoning_max_chars)
         action = type(action)(**{**action.__dict__, "reasoning": prose or None})
     return action

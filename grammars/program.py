@@ -11,13 +11,24 @@ decimals), Choice (one of a few words) and Text (up to N reasoning characters). 
 """
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
-__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "State"]
+__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "State", "clean_text"]
 
 # printable ASCII without '"' and '\\' - the GBNF's reasoning-char class [ !#-\[\]-~]
 TEXT_CHARS = frozenset(chr(c) for c in range(0x20, 0x7F)) - {'"', "\\"}
+
+
+def clean_text(text: str, max_chars: int) -> str:
+    """Make free text fit a Text piece: printable ASCII, no quote or backslash, at most `max_chars`."""
+    text = text.replace('"', "'").replace("\\", "/")
+    text = "".join(ch if ch in TEXT_CHARS else " " for ch in text.replace("\n", " "))
+    return re.sub(r" {2,}", " ", text).strip()[:max_chars].rstrip()
+
+
 DIGITS = frozenset("0123456789")
 
 State = tuple[int, Hashable]
