@@ -22,6 +22,20 @@ class UsageError(Exception):
     """A mistake on the command line or in a file the user gave; printed as one line."""
 
 
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exception types that mean "the user asked for something wrong": one line, exit 2.
+
+    Each is raised only where a user's input (flags, study and models files, model files,
+    servers) is checked; every other exception is a defect of ours and keeps its traceback.
+    """
+    from agent.compare.study import StudyError
+    from agent.fewshot import FewShotConfigError
+    from agent.strategies import StrategyError
+    from backends import BackendError
+
+    return (UsageError, StrategyError, FewShotConfigError, StudyError, BackendError)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agent", description="Fly KSPDG pursuit-evasion with a language model, offline.")
     sub = p.add_subparsers(dest="command")
@@ -104,23 +118,32 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted: transcripts and finished results are kept", file=sys.stderr)
         return 130
-    except Exception as exc:  # one line for the user's mistakes; tracebacks only for our bugs
-        if _is_user_error(exc):
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        raise
+    except _user_errors() as exc:  # one line for the user's mistakes; tracebacks only for our bugs
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
-def _is_user_error(exc: Exception) -> bool:
-    from agent.fewshot import FewShotConfigError
-    from agent.strategies import StrategyError
-
+def _checked(what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Call a validator on user input, turning its ValueError into a one-line UsageError."""
     try:
-        from backends import BackendError
-    except Exception:  # pragma: no cover - backends always imports
-        BackendError = ()  # type: ignore[assignment]
-    return isinstance(exc, (UsageError, StrategyError, FewShotConfigError, BackendError, ValueError, FileNotFoundError))
+        return fn(*args, **kwargs)
+    except ValueError as exc:
+        raise UsageError(f"{what}: {exc}") from None
+
+
+def _bound(flag: str, value: float | None, least: float, *, strict: bool = False) -> None:
+    """A numeric flag at least `least` (or above it, `strict`); None means "not given"."""
+    if value is not None and (value < least or (strict and value == least)):
+        raise UsageError(f"{flag} {value:g}: must be {'greater than' if strict else 'at least'} {least:g}")
+
+
+def _out_folder(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {path}: cannot create the folder ({exc.strerror}); give a writable folder") from None
+    return path
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -134,15 +157,19 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
         raise UsageError("give --policy or --model, not both")
-    parse_latency(args.latency)
+    _checked("--latency", parse_latency, args.latency)
+    for flag, value in (("--interval", args.interval), ("--burn", args.burn), ("--timeout", args.timeout)):
+        _bound(flag, value, 0, strict=True)
+    for flag, value, least in (("--temperature", args.temperature, 0), ("--threads", args.threads, 1),
+                               ("--n-ctx", args.n_ctx, 256), ("--max-tokens", args.max_tokens, 1)):
+        _bound(flag, value, least)
     env_options = {"episode_timeout": args.timeout} if args.timeout else {}
-    env = sim.make(args.scenario, **env_options)
+    env = _checked("--scenario", sim.make, args.scenario, **env_options)
     operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
                               mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
                               temperature=args.temperature, base_url=args.base_url,
                               episode_timeout=args.timeout or 240.0)
-    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
     con = console()
     results = []
     for i in range(args.episodes):
@@ -191,7 +218,7 @@ def _replay(args: argparse.Namespace) -> int:
     path = Path(args.transcript)
     if not path.is_file():
         raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
-    records = list(tr.read(path))
+    records = _checked(str(path), lambda: list(tr.read(path)))
     con = Console()
     header = next((r for r in records if r.get("type") == "header"), {})
     con.print(f"[bold]{header.get('operator', {}).get('strategy', header.get('operator', ''))}[/] "

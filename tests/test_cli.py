@@ -84,3 +84,29 @@ def test_a_second_run_into_the_same_folder_keeps_the_first_runs_files(tmp_path):
     assert (out / "pe1_e1_i3_seed0" / "transcript.jsonl").read_text() == first
     assert (out / "pe1_e1_i3_seed0-2" / "transcript.jsonl").exists()
     assert len((out / "results.jsonl").read_text().splitlines()) == 2
+
+
+def test_a_defect_of_ours_keeps_its_traceback_while_a_users_mistake_is_one_line(monkeypatch, capsys):
+    """Only the user-error types become one line: a plain ValueError from our code is a bug and propagates."""
+    import agent.cli as cli
+
+    def broken(args):
+        raise ValueError("an internal invariant broke")
+
+    monkeypatch.setattr(cli, "_run", broken)
+    with pytest.raises(ValueError, match="an internal invariant broke"):
+        main(["run", "--policy", "naive"])
+    monkeypatch.undo()
+    assert main(["run", "--policy", "naive", "--interval", "-1"]) == 2
+    assert capsys.readouterr().err == "error: --interval -1: must be greater than 0\n"
+
+
+@pytest.mark.parametrize("args,message", [
+    (["compare", "--report", "/nowhere/study"], "/nowhere/study: no results.jsonl here"),
+    (["compare", "studies/baselines.toml", "--workers", "0"], "--workers 0: must be at least 1"),
+    (["run", "--policy", "naive", "--timeout", "0"], "--timeout 0: must be greater than 0"),
+])
+def test_more_user_errors_are_one_line(args, message, capsys):
+    assert main(args) == 2
+    assert capsys.readouterr().err.startswith(f"error: {message}")
+    assert not Path("/nowhere").exists()

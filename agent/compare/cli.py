@@ -21,19 +21,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _study(args: argparse.Namespace) -> Any:
-    import tomllib
-    from pathlib import Path
-
-    from agent.compare.study import StudyError, build
+    from agent.compare.study import StudyError, build, read
 
     data: dict[str, Any] = {}
     where = "<flags>"
     if args.study:
-        path = Path(args.study)
-        if not path.is_file():
-            raise StudyError(f"{path}: no such study file; see studies/ for examples")
-        data = tomllib.loads(path.read_text())
-        where = str(path)
+        data = read(args.study)
+        where = str(args.study)
     for flag, key in (("models", "models"), ("strategies", "strategies"), ("scenarios", "scenarios"), ("baselines", "baselines")):
         value = getattr(args, flag)
         if value is not None:
@@ -54,6 +48,11 @@ def run(args: argparse.Namespace) -> int:
     from agent.compare.report import write_report
     from agent.compare.runner import run_study
 
+    from agent.compare.study import StudyError
+
+    for flag, value in (("--workers", args.workers), ("--batch-size", args.batch_size)):
+        if value is not None and value < 1:
+            raise StudyError(f"{flag} {value}: must be at least 1")
     if args.report:
         path = write_report(args.report)
         print(f"report: {path}")

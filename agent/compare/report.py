@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agent.compare.store import ResultStore
+from agent.compare.study import StudyError
 
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("episodes", "n"),
@@ -161,10 +162,11 @@ def _published_table(scenario: str | None) -> list[str]:
 def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     """Write report.md, results.csv and plots/ from the results file in `out_dir`."""
     out = Path(out_dir)
-    store = ResultStore(out / "results.jsonl")
-    records = list(store.records().values())
+    if not (out / "results.jsonl").is_file():
+        raise StudyError(f"{out}: no results.jsonl here; give the folder a study wrote (`agent compare STUDY --out {out}`)")
+    records = list(ResultStore(out / "results.jsonl").records().values())
     if not records:
-        raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
+        raise StudyError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
     _write_csv(records, out / "results.csv")
     tables = aggregate(records)
     plots = write_plots(records, tables, out / "plots")

@@ -187,13 +187,17 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")))
 
 
-def load(path: str | Path) -> Study:
-    """Read and validate a study TOML file."""
+def read(path: str | Path) -> dict[str, Any]:
+    """The parsed TOML of a study file; a missing or malformed file is a StudyError naming it."""
     p = Path(path)
     if not p.is_file():
         raise StudyError(f"{p}: no such study file; see studies/ for examples")
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise StudyError(f"{p}: not valid TOML ({exc})") from None
-    return build(data, str(p))
+
+
+def load(path: str | Path) -> Study:
+    """Read and validate a study TOML file."""
+    return build(read(path), str(path))
