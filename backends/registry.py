@@ -237,24 +237,29 @@ def _record_path(entry: ModelEntry) -> Path:
     return cache_dir() / ".verified" / f"{entry.name}.json"
 
 
+def _fingerprint(entry: ModelEntry, path: Path) -> dict[str, Any]:
+    """What identifies one exact file without reading it. The ctime is the guard: every write moves
+    it and no user call can set it back (unlike the mtime, which `touch -d` or os.utime restores),
+    so a file rewritten in place with its old size and mtime is still hashed again."""
+    st = path.stat()
+    return {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns,
+            "inode": st.st_ino, "sha256": entry.sha256}
+
+
 def _recorded_ok(entry: ModelEntry, path: Path) -> bool:
-    """Whether this exact file (path, size, mtime) was hashed before and matched."""
+    """Whether this exact file (path, size, mtime, ctime, inode) was hashed before and matched."""
     try:
-        rec = json.loads(_record_path(entry).read_text())
-        st = path.stat()
+        return json.loads(_record_path(entry).read_text()) == _fingerprint(entry, path)
     except (OSError, ValueError):
         return False
-    return rec == {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": entry.sha256}
 
 
 def _record(entry: ModelEntry, path: Path) -> None:
     rec_path = _record_path(entry)
     try:
         rec_path.parent.mkdir(parents=True, exist_ok=True)
-        st = path.stat()
         tmp = rec_path.with_name(rec_path.name + f".tmp-{os.getpid()}")
-        tmp.write_text(json.dumps({"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-                                   "sha256": entry.sha256}))
+        tmp.write_text(json.dumps(_fingerprint(entry, path)))
         os.replace(tmp, rec_path)
     except OSError:
         pass  # a read-only cache only costs a re-hash next time
