@@ -119,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted: transcripts and finished results are kept", file=sys.stderr)
         return 130
     except _user_errors() as exc:  # one line for the user's mistakes; tracebacks only for our bugs
-        print(f"error: {exc}", file=sys.stderr)
+        from backends.secrets import redact
+
+        print(f"error: {redact(str(exc))}", file=sys.stderr)
         return 2
     return 0
 
@@ -152,6 +154,7 @@ def _run(args: argparse.Namespace) -> int:
     from agent.loop import parse_latency, run_episode
     from agent.plots import plot_run, steps_array
     from agent import transcript as tr
+    from backends.secrets import secrets
 
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
@@ -171,6 +174,9 @@ def _run(args: argparse.Namespace) -> int:
                               episode_timeout=args.timeout or 240.0)
     out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
     con = console()
+    for option in getattr(getattr(operator, "backend", None), "not_applicable", ()):
+        con.print(f"note: --{option.replace('_', '-')} does not apply to a remote model (it runs on the server's "
+                  "compute); ignored", style="yellow")
     results = []
     for i in range(args.episodes):
         seed = args.seed + i
@@ -188,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                      latency=args.latency, on_failure=args.on_failure, transcript=transcript,
                                      scenario=args.scenario, on_update=lambda u: live.update(status_line(u)))
-        (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        (folder / "result.json").write_text(json.dumps(tr.plain(result.to_dict(), secrets()), indent=2))
         with open(out / "results.jsonl", "a") as f:
             f.write(tr.to_json_line(result.to_dict()))
         plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")

@@ -2,46 +2,40 @@
 
 Lines carry a `type`: `header` (what flew, where), `decision` (observation, new messages, reply,
 action, error, latency, tokens), `step` (the observation after each simulator step, for plots) and
-`result` (the episode's metrics). Secrets never reach the file: the OpenAI key is redacted from
-every string on the way out, whatever put it there.
+`result` (the episode's metrics). Secrets never reach the file: every configured API key (and
+anything shaped like a credential) is redacted from every string on the way out, whatever put
+it there (`backends.secrets`).
 """
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
-SECRET_ENV = ("OPENAI_API_KEY",)
+from backends.secrets import redact, secrets as current_secrets
 
 
-def _secrets() -> list[str]:
-    return [v for k in SECRET_ENV if (v := os.environ.get(k)) and len(v) >= 8]
-
-
-def _plain(obj: Any, secrets: list[str]) -> Any:
+def plain(obj: Any, secrets: list[str]) -> Any:
     """JSON-ready data: numpy to lists/floats, secrets replaced by a marker."""
     if isinstance(obj, dict):
-        return {str(k): _plain(v, secrets) for k, v in obj.items()}
+        return {redact(str(k), secrets): plain(v, secrets) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_plain(v, secrets) for v in obj]
+        return [plain(v, secrets) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist(), secrets)
+        return plain(obj.tolist(), secrets)
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, str):
-        for s in secrets:
-            obj = obj.replace(s, "[redacted]")
-        return obj
+        return redact(obj, secrets)
     return obj
 
 
-def to_json_line(record: dict[str, Any]) -> str:
-    """One record as a JSON line, redacted."""
-    return json.dumps(_plain(record, _secrets()), allow_nan=True) + "\n"
+def to_json_line(record: dict[str, Any], secrets: list[str] | None = None) -> str:
+    """One record as a JSON line, redacted (`secrets`: the key values, default the current ones)."""
+    return json.dumps(plain(record, current_secrets() if secrets is None else secrets), allow_nan=True) + "\n"
 
 
 class TranscriptWriter:
@@ -51,12 +45,13 @@ class TranscriptWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")
+        self._secrets = current_secrets()  # looked up once per transcript, not per step
 
     def write(self, record: dict[str, Any]) -> None:
         """Write one record now (flushed to the OS before returning)."""
         if self._file is None:
             raise ValueError(f"transcript {self.path} is closed")
-        self._file.write(to_json_line(record))
+        self._file.write(to_json_line(record, self._secrets))
         self._file.flush()
 
     def close(self) -> None:

@@ -15,11 +15,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from backends.base import Backend, BackendError, Decision
+from backends.base import PROFILE_OPTIONS, Backend, BackendError, Decision
 from backends.registry import (ModelEntry, fetch_model, get_entry, list_models, load_registry, model_path,
                                models_toml_path, verify_models)
 
-__all__ = ["load", "Backend", "Decision", "BackendError", "BACKENDS", "register_backend", "backend_class",
+__all__ = ["load", "engine_for", "Backend", "Decision", "BackendError", "BACKENDS", "register_backend", "backend_class",
            "list_models", "fetch_model", "verify_models", "load_registry", "get_entry", "ModelEntry",
            "models_toml_path"]
 
@@ -65,33 +65,54 @@ def _from_entry(entry: ModelEntry, backend: str, mode: str, overrides: dict[str,
     return cls(path, **kwargs)
 
 
-def load(spec: str | os.PathLike, *, backend: str | None = None, mode: str = "constrained", **overrides: Any) -> Backend:
-    """A ready backend for `spec`: a models.toml entry name, or a path / model id with `backend`.
-
-    `mode` is "constrained" (grammar or strict schema; default) or "free" (plain text + tolerant
-    parser); the openai engine also takes "tools", "json_schema" or "grammar". `overrides` go to
-    the engine (n_ctx, threads, impl, base_url, timeout, max_retries, output, ...).
-    Raises BackendError (one line: cause and fix) when the backend cannot run.
-    """
+def engine_for(spec: str | os.PathLike, backend: str | None = None, *, base_url: str | None = None) -> str:
+    """The engine name `load(spec, backend=...)` would use, without loading anything."""
     spec_s = str(spec)
     registry = load_registry()
     if spec_s in registry:
         entry = registry[spec_s]
         backend = backend or entry.default_backend
-        if backend not in entry.backends and not (backend == "openai" and overrides.get("base_url")):
+        if backend not in entry.backends and not (backend == "openai" and base_url):
             raise BackendError(f"model '{spec_s}' runs on {', '.join(entry.backends)}, not {backend!r}; "
                                f"pick one of those or add {backend!r} to its 'backends' in {entry.source_file}")
+        return backend
+    if backend is not None:
+        return backend
+    if spec_s.endswith(".gguf"):
+        return "llamacpp"
+    raise BackendError(f"{spec_s!r} is not a model in {models_toml_path()}; name one of "
+                       f"{', '.join(registry)} or pass backend='llamacpp'|'hf'|'openai' with a path or model id")
+
+
+def load(spec: str | os.PathLike, *, backend: str | None = None, mode: str = "constrained", **overrides: Any) -> Backend:
+    """A ready backend for `spec`: a models.toml entry name, or a path / model id with `backend`.
+
+    `mode` is "constrained" (grammar or strict schema; default) or "free" (plain text + tolerant
+    parser); the openai engine also takes "tools", "json_schema" or "grammar". `overrides` go to
+    the engine (n_ctx, threads, impl, base_url, timeout, max_retries, output, ...); compute-profile
+    options the engine does not take (threads for a remote model) are dropped and listed in the
+    backend's `not_applicable`.
+    Raises BackendError (one line: cause and fix) when the backend cannot run.
+    """
+    spec_s = str(spec)
+    backend = engine_for(spec_s, backend, base_url=overrides.get("base_url"))
+    cls = backend_class(backend)
+    dropped = tuple(k for k in PROFILE_OPTIONS if k in overrides and k not in cls.profile_options)
+    for k in dropped:
+        overrides.pop(k)
+    engine = _build(cls, spec_s, backend, mode, overrides)
+    engine.not_applicable = dropped
+    return engine
+
+
+def _build(cls: type[Backend], spec_s: str, backend: str, mode: str, overrides: dict[str, Any]) -> Backend:
+    registry = load_registry()
+    if spec_s in registry:
+        entry = registry[spec_s]
         if backend == "openai" and entry.is_local:
             overrides.setdefault("model", spec_s)
             entry = ModelEntry(**{**entry.__dict__, "model": overrides["model"], "backends": ("openai",)})
         return _from_entry(entry, backend, mode, overrides)
-    if backend is None:
-        if spec_s.endswith(".gguf"):
-            backend = "llamacpp"
-        else:
-            raise BackendError(f"{spec_s!r} is not a model in {models_toml_path()}; name one of "
-                               f"{', '.join(registry)} or pass backend='llamacpp'|'hf'|'openai' with a path or model id")
-    cls = backend_class(backend)
     if backend == "openai":
         return cls(spec_s, mode=mode, **overrides)
     path = Path(spec_s).expanduser()

@@ -8,10 +8,11 @@ from typing import Any, Sequence
 
 from grammars import Action, ActionFormat, ParseError
 
-__all__ = ["Backend", "Decision", "BackendError", "MODES", "Message"]
+__all__ = ["Backend", "Decision", "BackendError", "MODES", "Message", "PROFILE_OPTIONS"]
 
 Message = dict[str, str]
 MODES = ("constrained", "free")
+PROFILE_OPTIONS = ("threads", "n_ctx")  # the compute-profile options an engine may take (see Backend)
 
 
 class BackendError(RuntimeError):
@@ -59,11 +60,18 @@ class Backend(ABC):
 
     Subclasses set `name` (engine), `model_name`, `mode` and implement `_decide`. `decide`
     wraps it with timing and the never-raise-for-a-bad-reply rule.
+
+    `remote` engines run the model in another process or machine (a server): the caller's compute
+    limits (threads, memory cap) cannot bind it. `profile_options` are the compute-profile options
+    the engine takes; `backends.load` drops the others and lists them in `not_applicable`.
     """
 
     name: str = "backend"
     model_name: str = ""
     mode: str = "constrained"
+    remote: bool = False
+    profile_options: tuple[str, ...] = ("threads", "n_ctx")
+    not_applicable: tuple[str, ...] = ()
 
     def decide(self, messages: Sequence[Message], action_format: ActionFormat, *,
                max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = None) -> Decision:

@@ -16,6 +16,7 @@ from typing import Any
 from urllib.parse import urlparse
 
 from backends.base import Backend, BackendError, Decision, Message, parse_reply
+from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
 
 try:
@@ -33,6 +34,8 @@ class OpenAIBackend(Backend):
     """Chat completions against `base_url` (default: OpenAI's API)."""
 
     name = "openai"
+    remote = True  # the server's own compute, not this process's, runs the model
+    profile_options = ("n_ctx",)  # the prompt budget applies; threads belong to the server
 
     def __init__(self, model: str, *, model_name: str | None = None, mode: str = "constrained",
                  base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", timeout: float = 30.0,
@@ -45,6 +48,7 @@ class OpenAIBackend(Backend):
         self.timeout, self.max_retries = float(timeout), int(max_retries)
         self.json_schema_style = json_schema_style
         self._n_ctx = int(n_ctx or 16385)
+        register_key_variable(api_key_env)  # whatever this process writes from now on is redacted of it
         key = os.environ.get(api_key_env)
         local = base_url is not None and (urlparse(base_url).hostname or "") in _LOCAL_HOSTS
         if not key:
@@ -64,7 +68,8 @@ class OpenAIBackend(Backend):
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "model": self.model_name, "remote_model": self.model, "base_url": self.base_url,
                 "mode": self.mode, "timeout_s": self.timeout, "max_retries": self.max_retries, "n_ctx": self._n_ctx,
-                "path": None, "sha256": None, "threads": None}
+                "path": None, "sha256": None, "threads": None, "remote": True,
+                "not_applicable": list(self.not_applicable)}
 
     def close(self) -> None:
         self._client.close()
