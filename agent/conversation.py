@@ -39,6 +39,10 @@ class Conversation:
         self.turns.append(Turn(role, content, self.count_tokens(content) + MESSAGE_OVERHEAD, pinned))
         self._trim()
 
+    def pop(self) -> Turn:
+        """Withdraw the last turn (a question that got no answer)."""
+        return self.turns.pop()
+
     @property
     def tokens(self) -> int:
         """Estimated prompt tokens of the whole conversation."""

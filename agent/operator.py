@@ -17,6 +17,7 @@ from agent.features import Features, observe
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
+from backends.base import BackendError
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
@@ -128,6 +129,7 @@ class LLMOperator:
     def describe(self) -> dict[str, Any]:
         """What produced the decisions, for results and transcripts (never a secret)."""
         info = dict(self.backend.describe()) if hasattr(self.backend, "describe") else {}
+        info.setdefault("remote", bool(getattr(self.backend, "remote", False)))
         info.update(strategy=self.strategy.name, action_format=self.format.name,
                     mode=getattr(self.backend, "mode", "constrained"), max_tokens=self.max_tokens,
                     temperature=self.temperature, seed=self.seed)
@@ -137,8 +139,9 @@ class LLMOperator:
         """Ask the model for the next throttle; a bad reply is a failed decision, never an error."""
         features = observe(observation, self.horizon)
         user = self.strategy.user_message(features, first=self._first)
-        if self._pending_correction:
-            user = self._pending_correction + "\n" + user
+        correction = self._pending_correction
+        if correction:
+            user = correction + "\n" + user
             self._pending_correction = None
         first, self._first = self._first, False
         manual = self.fewshot.check(features) if self.fewshot else None
@@ -147,8 +150,19 @@ class LLMOperator:
         if manual is not None:
             return self._manual(features, manual, user)
 
-        decision = self.backend.decide(self.conversation.messages(), self.format, max_tokens=self.max_tokens,
-                                       temperature=self.temperature, seed=self.seed)
+        start = time.perf_counter()
+        try:
+            decision = self.backend.decide(self.conversation.messages(), self.format, max_tokens=self.max_tokens,
+                                           temperature=self.temperature, seed=self.seed)
+        except BackendError as exc:
+            # A dead server or a timeout: a counted failure, never the end of the flight. Nothing was
+            # answered, so the question is withdrawn and asked afresh (first message, correction and
+            # all) at the next decision, which is also the reconnect (the SDK retries with backoff).
+            self.conversation.pop()
+            self._first, self._pending_correction = first, correction
+            return OperatorDecision(command=None, source="model", latency_s=time.perf_counter() - start,
+                                    error=f"backend unavailable: {exc}",
+                                    new_messages=[{"role": "user", "content": user}])
         self.conversation.add("assistant", decision.text, pinned=pin)
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]
         common = dict(source="model", latency_s=decision.latency_s, text=decision.text, new_messages=new,
