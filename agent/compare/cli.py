@@ -59,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    from agent.compare.executor import max_workers
+
+    if args.workers and args.workers > max_workers(study.profile):
+        print(f"note: --workers {args.workers} is more than this machine's cores allow at "
+              f"{study.profile.resolved_threads()} thread(s) each; running {max_workers(study.profile)}")
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

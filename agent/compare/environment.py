@@ -1,8 +1,9 @@
-"""What a result was measured on: package versions, CPU model, core count, date."""
+"""What a result was measured on: the machine (host, CPU model, cores), package versions, date."""
 from __future__ import annotations
 
 import os
 import platform
+import socket
 import time
 from importlib import metadata
 from typing import Any
@@ -36,5 +37,5 @@ def versions() -> dict[str, str | None]:
 
 def describe() -> dict[str, Any]:
     """The record stored beside every result."""
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+    return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions()}

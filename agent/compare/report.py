@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agent.compare.store import ResultStore
+from backends.secrets import redact, secrets
 from agent.compare.study import StudyError
 
 COLUMNS = [
@@ -83,6 +84,7 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                                "episodes": len(ok), "status": "ok" if ok else recs[-1]["status"],
                                "error": None if ok else recs[-1].get("error")}
         row.update(_meta(ok[0] if ok else recs[-1]))
+        row["remote"] = any(r.get("remote") for r in recs)
         if ok:
             res = [r["result"] for r in ok]
             ca = np.array([r["closest_approach"] for r in res])
@@ -105,6 +107,8 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
                 peak_mb=max(float(r.get("peak_memory_mb") or 0) for r in ok),
                 latencies=[r["latency_p50"] for r in res],
             )
+            if row["remote"]:  # the server's memory is not this process's
+                row["peak_mb"] = None
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
                 for k in ("failure_rate", "prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
@@ -120,18 +124,19 @@ def published_rows() -> list[dict[str, Any]]:
 
 def _name(subject: str) -> str:
     """`smollm2-135m@default` -> `smollm2-135m` (the backend is named only when it was chosen)."""
-    return subject.removesuffix("@default")
+    return redact(subject.removesuffix("@default"))
 
 
 def _table(rows: list[dict[str, Any]]) -> list[str]:
     lines = ["| " + " | ".join(h for _, h in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for row in rows:
+        name = _name(row["subject"]) + (" (remote)" if row.get("remote") else "")
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
-            cells = [_name(row["subject"]), row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
+            cells = [name, row["strategy"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
             cells += ["-"] * (len(COLUMNS) - len(cells) - 2) + [_fmt(row.get("size_mb"), "size_mb"), _fmt(row.get("params"), "params")]
         else:
-            cells = [_name(row["subject"])] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
+            cells = [name] + [_fmt(row.get(k), k) for k, _ in COLUMNS[1:]]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -180,7 +185,7 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
              f"Measured on {env.get('cpu', '?')}, {env.get('cores', '?')} cores, {env.get('date', '?')}.", "",
              "Closest approach (CA) in metres, over the continuous trajectory; latency per model decision; "
              "failure rate = replies without a valid action over model decisions; tok/s = new prompt plus "
-             "completion tokens per second of model time.", ""]
+             "completion tokens per second of model time.", ""] + machine_lines(records)
     for scenario, rows in tables.items():
         lines += [f"## {scenario.upper()}", ""] + _table(rows) + _published_table(scenario) + [""]
     lines += ["## Published results quoted for PE1 I3 (evader not stated)"] + _published_table(None)[1:] + [""]
@@ -188,8 +193,30 @@ def write_report(out_dir: str | Path, title: str | None = None) -> Path:
     pk = env.get("packages", {})
     lines += ["## Environment", "", ", ".join(f"{k} {v}" for k, v in pk.items() if v), ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    path.write_text(redact("\n".join(lines)))
     return path
+
+
+def machine_lines(records: list[dict[str, Any]]) -> list[str]:
+    """Where the episodes ran and how loaded the machines were: latencies are measured wall time."""
+    lines = []
+    hosts: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in records:
+        if r.get("load_average") is not None:
+            hosts[(r.get("environment") or {}).get("host") or "this machine"].append(r)
+    for host, recs in sorted(hosts.items()):
+        load = np.array([r["load_average"] for r in recs])
+        cores = (recs[-1].get("environment") or {}).get("cores", "?")
+        lines.append(f"Machine load on {host} ({cores} cores) during the study, 1-minute load average as each of "
+                     f"its {len(recs)} episodes ended: median {np.median(load):.2f}, range {load.min():.2f}-{load.max():.2f}.")
+    shared = sum(r.get("dedicated_cores") is False for r in records)
+    if shared:
+        lines.append(f"{shared} episode(s) ran on cores another worker also held (no free core was left): "
+                     "their latencies were measured on shared cores.")
+    if any(r.get("remote") for r in records):
+        lines.append("Models marked (remote) are served by another process (an OpenAI-compatible server): their "
+                     "latency is charged as measured, the profile's threads and memory cap do not apply to them.")
+    return lines + [""] if lines else []
 
 
 def _flat(rec: dict[str, Any]) -> dict[str, Any]:
@@ -199,6 +226,8 @@ def _flat(rec: dict[str, Any]) -> dict[str, Any]:
            "policy": job.get("policy"), "strategy": job["strategy"], "profile": job["profile"]["name"],
            "threads": job["profile"]["threads"], "memory_gib": job["profile"]["memory_gib"],
            "peak_memory_mb": rec.get("peak_memory_mb"), "sha256": (rec.get("operator") or {}).get("sha256"),
+           "remote": bool(rec.get("remote")), "host": (rec.get("environment") or {}).get("host"),
+           "load_average": rec.get("load_average"),
            "finished_at": rec.get("finished_at")}
     for k, v in res.items():
         if not isinstance(v, (dict, list)):
@@ -208,7 +237,8 @@ def _flat(rec: dict[str, Any]) -> dict[str, Any]:
 
 
 def _write_csv(records: list[dict[str, Any]], path: Path) -> None:
-    rows = [_flat(r) for r in records]
+    keys = secrets()
+    rows = [{k: redact(v, keys) if isinstance(v, str) else v for k, v in _flat(r).items()} for r in records]
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]

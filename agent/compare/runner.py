@@ -1,32 +1,26 @@
 """Runs a study: resumable, parallel where cores allow, every episode saved the moment it ends.
 
 Jobs already in the results file are skipped; the rest are cut into batches that share a model
-and run in spawned worker processes (as many at once as the profile's threads leave cores for).
-A worker that dies (a cap hit in native code, a crash) turns its unfinished episodes into rows
-(`out_of_memory` under a cap, `error` otherwise) and the study goes on.
+and handed to an executor (`agent.compare.executor`: local processes by default). Each record is
+appended to the results file as it arrives. A batch that dies (a crash, a kill) turns its
+unfinished episodes into `error` rows that say how it died, and the study goes on; a rerun
+retries them.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-import queue as queue_mod
+import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from agent.compare import environment
+from agent.compare.executor import Executor, LocalExecutor, max_workers
 from agent.compare.store import ResultStore
 from agent.compare.study import Job, Study
 
 RESULTS = "results.jsonl"
-
-
-@dataclass
-class _Running:
-    process: Any
-    keys: dict[str, dict[str, Any]]  # unfinished job key -> job dict
 
 
 def batches(jobs: list[Job], size: int) -> list[list[Job]]:
@@ -41,91 +35,91 @@ def batches(jobs: list[Job], size: int) -> list[list[Job]]:
 
 
 def default_workers(study: Study) -> int:
-    """As many workers as cores divided by the profile's threads, at least one."""
-    return max(1, (os.cpu_count() or 1) // study.profile.resolved_threads())
+    """As many workers as usable cores divided by the profile's threads, at least one."""
+    return max_workers(study.profile)
+
+
+def is_done(record: dict[str, Any] | None, job: Job) -> bool:
+    """Whether a rerun skips `job`: finished, or out of memory under this very profile.
+
+    An out-of-memory row is evidence about one cap; change the profile and the job runs again.
+    """
+    if record is None:
+        return False
+    if record.get("status") == "ok":
+        return True
+    return record.get("status") == "out_of_memory" and record["job"].get("profile") == asdict(job.profile)
+
+
+def batch_spec(jobs: list[Job], out: Path, study: Study, prepare: str | None) -> dict[str, Any]:
+    """What a worker needs to fly a batch anywhere: the jobs, the driver's models.toml and files."""
+    from backends.registry import models_toml_path
+
+    reg_path = models_toml_path()
+    try:
+        registry = {"path": str(reg_path), "text": reg_path.read_text(encoding="utf-8")}
+    except OSError:
+        registry = None
+    files = sorted({j.model for j in jobs if j.model and os.path.isfile(os.path.expanduser(j.model))})
+    return {"jobs": [j.to_dict() for j in jobs], "out_dir": str(out), "study": study.name, "prepare": prepare,
+            "registry": registry, "driver": {"host": socket.gethostname(), "files": files}}
 
 
 def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, batch_size: int = 5,
-              on_progress: Callable[[int, int, dict[str, Any] | None], None] | None = None) -> ResultStore:
-    """Run what is not yet done; returns the store holding every finished episode."""
+              on_progress: Callable[[int, int, dict[str, Any] | None], None] | None = None,
+              executor: Executor | None = None, prepare: str | None = None) -> ResultStore:
+    """Run what is not yet done; returns the store holding every finished episode.
+
+    `prepare` is a `module:function(operator, job) -> dict` each batch runs after its model
+    loads and before its episodes (its result is stored in every record of the batch).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out / RESULTS)
-    done = store.done_keys()
-    pending = [j for j in study.jobs if j.key not in done]
+    records = store.records()
+    pending = [j for j in study.jobs if not is_done(records.get(j.key), j)]
     total = len(study.jobs)
     finished = total - len(pending)
     if on_progress:
         on_progress(finished, total, None)
     if not pending:
         return store
-    env_record = environment.describe()
-    todo = batches(pending, batch_size)
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    running: list[_Running] = []
-    limit = workers or default_workers(study)
-    threads = str(study.profile.resolved_threads())
+    todo = [batch_spec(b, out, study, prepare) for b in batches(pending, batch_size)]
+    executor = executor or LocalExecutor(workers)
+    limit = executor.slots(study.profile)
+    where = executor.describe()
+    running: dict[int, dict[str, dict[str, Any]]] = {}  # batch id -> unfinished job key -> job
+    next_id = 0
 
-    def accept(record: dict[str, Any]) -> None:
+    def accept(keys: dict[str, dict[str, Any]], record: dict[str, Any]) -> None:
         nonlocal finished
-        if "key" not in record:  # a worker's hello
+        if record["key"] not in keys:  # not (or no longer) expected: never write an episode twice
             return
+        del keys[record["key"]]
         record["study"] = study.name
-        record["environment"] = env_record
+        record["executor"] = where
         store.append(record)
         finished += 1
-        for r in running:
-            r.keys.pop(record["key"], None)
         if on_progress:
             on_progress(finished, total, record)
 
     try:
         while todo or running:
             while todo and len(running) < limit:
-                batch = [j.to_dict() for j in todo.pop(0)]
-                saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "MALLOC_ARENA_MAX")}
-                os.environ.update(OMP_NUM_THREADS=threads, OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads, MALLOC_ARENA_MAX="2")
-                try:
-                    from agent.compare.worker import work
-
-                    p = ctx.Process(target=work, args=(batch, q, str(out), os.getpid()), daemon=True)
-                    p.start()
-                finally:
-                    for k, v in saved.items():
-                        if v is None:
-                            os.environ.pop(k, None)
-                        else:
-                            os.environ[k] = v
-                running.append(_Running(p, {b["key"]: b for b in batch}))
-            try:
-                accept(q.get(timeout=0.5))
-            except queue_mod.Empty:
-                pass
-            for r in list(running):
-                if r.process.is_alive():
+                spec = todo.pop(0)
+                running[next_id] = {j["key"]: j for j in spec["jobs"]}
+                executor.start(next_id, spec)
+                next_id += 1
+            for batch_id, record, why in executor.poll(0.5):
+                keys = running.get(batch_id, {})
+                if record is not None:
+                    accept(keys, record)
                     continue
-                r.process.join()
-                _drain(q, accept)
-                if r.keys:  # died with work left: record it, do not lose the study
-                    code = r.process.exitcode
-                    capped = study.profile.memory_gib > 0
-                    status = "out_of_memory" if capped and code not in (0, None) else "error"
-                    for job in list(r.keys.values()):
-                        accept({"key": job["key"], "status": status, "job": job,
-                                "error": f"worker exited with code {code} before finishing this episode",
-                                "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
-                running.remove(r)
+                running.pop(batch_id, None)
+                for job in list(keys.values()):  # ended with work left: record it, do not lose the study
+                    accept(keys, {"key": job["key"], "status": "error", "job": job,
+                                  "error": f"{why or 'the batch ended'} before finishing this episode",
+                                  "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
     finally:
-        for r in running:
-            if r.process.is_alive():
-                r.process.terminate()
+        executor.close()
     return store
-
-
-def _drain(q: Any, accept: Callable[[dict[str, Any]], None]) -> None:
-    while True:
-        try:
-            accept(q.get(timeout=0.2))
-        except queue_mod.Empty:
-            return

@@ -2,7 +2,8 @@
 
 Appends are single flushed lines, so a kill loses at most the line being written; opening the
 store repairs such a cut-off tail, so the next append never glues onto half a record. Reading
-keeps the last record per key, so a rerun never double-counts an episode.
+keeps the last record per key, so a rerun never double-counts an episode (which records a
+rerun skips is the runner's `is_done`).
 """
 from __future__ import annotations
 
@@ -11,8 +12,6 @@ from pathlib import Path
 from typing import Any
 
 from agent.transcript import to_json_line
-
-DONE = ("ok", "out_of_memory")  # statuses a rerun skips; "error" rows are retried
 
 
 class ResultStore:
@@ -54,7 +53,3 @@ class ResultStore:
                     continue
                 out[rec["key"]] = rec
         return out
-
-    def done_keys(self) -> set[str]:
-        """Keys a rerun skips."""
-        return {k for k, r in self.records().items() if r.get("status") in DONE}

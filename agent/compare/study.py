@@ -4,7 +4,8 @@ A study expands into `Job`s, one per episode, each with a stable `key`, so a rer
 its results file already holds and a report can group rows without guessing.
 
     name = "onboard"
-    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" }]
+    models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
+              { name = "smollm2-135m", backend = "openai", base_url = "http://127.0.0.1:8080/v1" }]
     strategies = ["augmented+fewshot"]
     baselines = ["naive", "predictive", "lambert"]
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
@@ -62,6 +63,7 @@ class Job:
     model: str | None = None
     backend: str | None = None
     policy: str | None = None
+    base_url: str | None = None  # an OpenAI-compatible server for the openai backend
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
@@ -164,22 +166,25 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None))
+            models.append((m, None, None))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend"}, where,
-                     "each model is a name or { name = ..., backend = ... }")
-            models.append((m["name"], m.get("backend")))
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "base_url"}, where,
+                     "each model is a name or { name = ..., backend = ..., base_url = ... }")
+            _require(m.get("base_url") is None or m.get("backend") == "openai", where,
+                     f"model {m['name']!r}: base_url needs backend = \"openai\" (an OpenAI-compatible server)")
+            models.append((m["name"], m.get("backend"), m.get("base_url")))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
 
     jobs = []
-    for model, backend in models:
+    for model, backend, base_url in models:
         for strat in strategies:
             for sc in scenarios:
                 for seed in seeds:
-                    jobs.append(Job(sc, seed, parse(strat).name, profile, model=model, backend=backend, run=run, env=env))
+                    jobs.append(Job(sc, seed, parse(strat).name, profile, model=model, backend=backend,
+                                    base_url=base_url, run=run, env=env))
     for b in baselines:
         for sc in scenarios:
             for seed in seeds:
