@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml scripts/setup.sh
 demo: setup
 	$(VENV)/bin/agent run --episodes 1 --out runs/demo
 
+# The suite runs with no network but loopback, for every process it starts (scripts/airgapped.py).
 test: setup
-	$(PY) -m pytest
+	$(PY) scripts/airgapped.py $(PY) -m pytest
 
 bench: setup
 	$(PY) -m benchmarks
