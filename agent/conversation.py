@@ -43,6 +43,12 @@ class Conversation:
         """Withdraw the last turn (a question that got no answer)."""
         return self.turns.pop()
 
+    def shrink(self, factor: float = 0.75) -> None:
+        """Lower the budget below what the history holds now and trim to it (the model's context was
+        smaller than counted)."""
+        self.budget = max(256, int(min(self.budget, self.tokens) * factor))
+        self._trim()
+
     @property
     def tokens(self) -> int:
         """Estimated prompt tokens of the whole conversation."""

@@ -17,7 +17,7 @@ from agent.features import Features, observe
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
-from backends.base import BackendError
+from backends.base import BackendError, ContextOverflowError
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
@@ -155,13 +155,17 @@ class LLMOperator:
             decision = self.backend.decide(self.conversation.messages(), self.format, max_tokens=self.max_tokens,
                                            temperature=self.temperature, seed=self.seed)
         except BackendError as exc:
-            # A dead server or a timeout: a counted failure, never the end of the flight. Nothing was
-            # answered, so the question is withdrawn and asked afresh (first message, correction and
-            # all) at the next decision, which is also the reconnect (the SDK retries with backoff).
+            # A dead server, a timeout, a prompt over the context: a counted failure, never the end of
+            # the flight. Nothing was answered, so the question is withdrawn and asked afresh (first
+            # message, correction and all) at the next decision, which is also the reconnect (the SDK
+            # retries with backoff); over the context, the history is cut shorter first.
             self.conversation.pop()
             self._first, self._pending_correction = first, correction
+            overflow = isinstance(exc, ContextOverflowError)
+            if overflow:
+                self.conversation.shrink()
             return OperatorDecision(command=None, source="model", latency_s=time.perf_counter() - start,
-                                    error=f"backend unavailable: {exc}",
+                                    error=f"{'context overflow' if overflow else 'backend unavailable'}: {exc}",
                                     new_messages=[{"role": "user", "content": user}])
         self.conversation.add("assistant", decision.text, pinned=pin)
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]

@@ -15,11 +15,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from backends.base import PROFILE_OPTIONS, Backend, BackendError, Decision
+from backends.base import PROFILE_OPTIONS, Backend, BackendError, ContextOverflowError, Decision
 from backends.registry import (ModelEntry, fetch_model, get_entry, list_models, load_registry, model_path,
                                models_toml_path, verify_models)
 
-__all__ = ["load", "engine_for", "Backend", "Decision", "BackendError", "BACKENDS", "register_backend", "backend_class",
+__all__ = ["load", "engine_for", "Backend", "Decision", "BackendError", "ContextOverflowError", "BACKENDS", "register_backend", "backend_class",
            "list_models", "fetch_model", "verify_models", "load_registry", "get_entry", "ModelEntry",
            "models_toml_path"]
 

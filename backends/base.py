@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 from grammars import Action, ActionFormat, ParseError
 
-__all__ = ["Backend", "Decision", "BackendError", "MODES", "Message", "PROFILE_OPTIONS"]
+__all__ = ["Backend", "Decision", "BackendError", "ContextOverflowError", "MODES", "Message", "PROFILE_OPTIONS"]
 
 Message = dict[str, str]
 MODES = ("constrained", "free")
@@ -21,6 +21,10 @@ class BackendError(RuntimeError):
     The message is one line naming the cause and the fix; a bad *reply* is never this error
     (that is a Decision with `error` set).
     """
+
+
+class ContextOverflowError(BackendError):
+    """The prompt does not fit the model's context: the caller can shorten the history and go on."""
 
 
 @dataclass

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from backends.base import Backend, BackendError, Decision, Message, parse_reply
+from backends.base import Backend, BackendError, ContextOverflowError, Decision, Message, parse_reply
 from backends.chat import template_for
 from backends.constrain import TokenConstraint, greedy_tokenize
 from grammars import ActionFormat
@@ -186,8 +186,8 @@ class LlamaCppBackend(Backend):
         start = time.perf_counter()
         tokens = self.prompt_tokens(messages)
         if len(tokens) + max_tokens > self._n_ctx:
-            return Decision("", None, f"prompt is {len(tokens)} tokens + {max_tokens} to generate, over n_ctx={self._n_ctx}",
-                            time.perf_counter() - start, len(tokens), 0, 0)
+            raise ContextOverflowError(f"prompt is {len(tokens)} tokens + {max_tokens} to generate, over "
+                                       f"n_ctx={self._n_ctx}; shorten the history or raise n_ctx")
         if self.impl == "baseline":
             return self._decide_baseline(messages, tokens, fmt, max_tokens, temperature, seed, start)
         rng = np.random.default_rng(seed)

@@ -11,11 +11,12 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from typing import Any
 from urllib.parse import urlparse
 
-from backends.base import Backend, BackendError, Decision, Message, parse_reply
+from backends.base import Backend, BackendError, ContextOverflowError, Decision, Message, parse_reply
 from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
 
@@ -28,6 +29,8 @@ __all__ = ["OpenAIBackend", "MODES"]
 
 MODES = ("tools", "json_schema", "grammar", "free")
 _LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "0.0.0.0"}
+# how servers word a prompt over the context (OpenAI, llama-cpp-python, vLLM, llama.cpp's server)
+_CONTEXT_WORDS = re.compile(r"context length|context window|maximum context|exceeds? the context|too many tokens", re.I)
 
 
 class OpenAIBackend(Backend):
@@ -62,8 +65,12 @@ class OpenAIBackend(Backend):
         return self._n_ctx
 
     def count_tokens(self, text: str) -> int:
-        """An upper-side estimate (no local tokenizer for remote models): ~3.5 characters a token."""
-        return max(1, math.ceil(len(text) / 3.5))
+        """An upper-side estimate (no local tokenizer for remote models): a token per digit and per
+        punctuation mark (the small models' tokenizers split numbers digit by digit), ~3.5 characters
+        a token for the rest; within 3% above the SmolLM2, Qwen2.5 and Gemma 3 counts of our prompts."""
+        digits = sum(c.isdigit() for c in text)
+        marks = sum(not c.isalnum() and not c.isspace() for c in text)
+        return max(1, digits + marks + math.ceil((len(text) - digits - marks) / 3.5))
 
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "model": self.model_name, "remote_model": self.model, "base_url": self.base_url,
@@ -121,6 +128,9 @@ class OpenAIBackend(Backend):
         except openai.NotFoundError as exc:
             raise BackendError(f"{self._where()} has no model {self.model!r} ({exc.status_code}); fix the model id") from None
         except openai.APIStatusError as exc:
+            if _CONTEXT_WORDS.search(_short(exc)):
+                raise ContextOverflowError(f"{self._where()} says the prompt is over the model's context "
+                                           f"({exc.status_code}: {_short(exc)}); give the server's context as n_ctx") from None
             raise BackendError(f"{self._where()} refused the request ({exc.status_code}: {_short(exc)}); "
                                f"mode {self.mode!r} may be unsupported there, try another mode") from None
         latency = time.perf_counter() - start

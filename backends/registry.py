@@ -160,7 +160,7 @@ def load_registry(path: str | Path | None = None) -> dict[str, ModelEntry]:
         return _CACHE[key]
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise BackendError(f"{p}: not valid TOML: {exc}") from None
     extra = sorted(set(data) - {"models"})
     if extra:

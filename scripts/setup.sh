@@ -11,8 +11,14 @@ PYTHON=${PYTHON:-python3}
 PIP="$VENV/bin/python -m pip"
 $PIP install --quiet --upgrade pip wheel setuptools
 
-# The CPU build of torch lies on local disk at this exact version; a bare "torch" pulls CUDA (GBs).
-$PIP install --quiet "torch==2.13.0"
+# The CPU build of torch, named explicitly: a bare "torch" from PyPI is the CUDA build (GBs). The
+# "+cpu" local version exists only as a CPU wheel, so no machine can resolve it to CUDA: pip takes
+# it from where it is configured to look (a wheel folder, as on the build machines), else from
+# PyTorch's CPU index. The project's own `torch==2.13.0` requirement is then already satisfied.
+TORCH="torch==2.13.0+cpu"
+if ! $PIP install --quiet "$TORCH" 2>/dev/null; then
+  $PIP install --quiet "$TORCH" --extra-index-url https://download.pytorch.org/whl/cpu
+fi
 
 CMAKE_ARGS="-DGGML_NATIVE=OFF -DLLAVA_BUILD=OFF"
 if grep -q avx512f /proc/cpuinfo 2>/dev/null; then

@@ -8,6 +8,8 @@ that needs the network fails loudly. The header of the run says which guard is i
 """
 import os
 
+import pytest
+
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -21,3 +23,13 @@ def pytest_report_header(config):
     if mode == "socket-guard":
         return "air-gap: no network namespace on this machine; socket guard in the pytest process only"
     return "air-gap: socket guard in the pytest process only (`make test` adds a network namespace for every process)"
+
+
+@pytest.fixture(scope="session")
+def llama_server(tmp_path_factory):
+    """One real llama_cpp.server (SmolLM2-135M) for the whole run; tests that kill a server start their own."""
+    from tests.servers import LlamaServer
+
+    server = LlamaServer(tmp_path_factory.mktemp("server") / "server.log").start()
+    yield server
+    server.stop()

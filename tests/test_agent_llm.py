@@ -45,8 +45,9 @@ def test_smollm2_flies_a_full_episode_with_no_failed_reply(smollm2, tmp_path):
     assert np.isfinite(result.closest_approach) and result.closest_approach < 2618.0
 
 
-def test_the_operator_runs_unchanged_under_kspdgs_agent_interface(smollm2):
-    """KSPDG's AgentEnvRunner calls get_action(observation_list) and steps the env with the dict."""
+def test_the_operator_runs_under_kspdgs_call_pattern_on_kspdgs_base_class_or_the_stand_in(smollm2):
+    """KSPDG's AgentEnvRunner calls get_action(observation_list) and steps the env with the dict; without
+    the kspdg package installed the base class is the stand-in (test below checks the real one)."""
     agent = LLMOperatorAgent(LLMOperator(smollm2, "compact+fewshot"), burn=5.0)
     env = sim.make("pe1_e1_i3")
     obs, _ = env.reset(seed=0)
@@ -60,7 +61,12 @@ def test_the_operator_runs_unchanged_under_kspdgs_agent_interface(smollm2):
     assert obs[2] < 1200.0  # it burnt propellant: the commands were flown
 
 
-def test_kspdg_agent_builds_its_own_operator_from_a_model_name():
+def test_with_kspdg_installed_the_adapter_is_a_real_kspdg_agent():
+    base_agent = pytest.importorskip("kspdg.agent_api.base_agent", reason="kspdg is not installed here")
+    assert issubclass(LLMOperatorAgent, base_agent.KSPDGBaseAgent)
+
+
+def test_kspdg_agent_builds_its_own_operator_from_a_baseline_name():
     agent = LLMOperatorAgent(policy="lambert")
     env = sim.make("pe1_e1_i3")
     obs, _ = env.reset(seed=0)

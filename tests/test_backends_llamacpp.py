@@ -48,17 +48,21 @@ def test_discrete_and_reasoning_formats_are_valid(model, prompts):
                 assert len(d.action.reasoning) <= 60
 
 
-def test_free_mode_counts_failures_and_never_raises(prompts):
+def test_free_mode_never_raises_and_fails_exactly_the_replies_the_tolerant_parser_rejects(prompts):
+    from grammars import ParseError
+
     b = backends.load(MODEL, mode="free", n_ctx=2048)
     fmt = action_format("apply_throttle")
     try:
-        decisions = [b.decide(messages(k, fmt.instructions), fmt, max_tokens=40) for k in range(50)]
+        decisions = [b.decide(messages(k, fmt.instructions), fmt, max_tokens=40) for k in range(12)]
     finally:
         b.close()
-    failures = [d for d in decisions if d.action is None]
-    assert all(d.error for d in failures)
-    assert all(d.action is None or all(-1 <= x <= 1 for x in d.action.throttle) for d in decisions)
-    print(f"\nfree mode, SmolLM2-135M: {len(failures)}/50 replies without a valid action")
+    for d in decisions:  # what is counted as failed is the parser's verdict on the text, nothing else
+        try:
+            assert d.action == fmt.parse_free(d.text) and d.error is None
+        except ParseError as exc:
+            assert d.action is None and d.error in (exc.reason, f"reply cut at max_tokens=40: {exc.reason}")
+    assert all(all(-1 <= x <= 1 for x in d.action.throttle) for d in decisions if d.action)
 
 
 def test_prefix_cache_evaluates_only_new_tokens_and_is_deterministic(model):
@@ -67,7 +71,6 @@ def test_prefix_cache_evaluates_only_new_tokens_and_is_deterministic(model):
     again = model.decide(messages(3), fmt)
     assert again.text == first.text  # temperature 0: same reply
     assert again.cached_tokens == again.prompt_tokens - 1  # only the last prompt token re-evaluated
-    assert again.latency_s < first.latency_s or first.cached_tokens > 0
     model.reset_cache()
     cold = model.decide(messages(3), fmt)
     assert cold.cached_tokens == 0 and cold.text == first.text

@@ -110,3 +110,14 @@ def test_more_user_errors_are_one_line(args, message, capsys):
     assert main(args) == 2
     assert capsys.readouterr().err.startswith(f"error: {message}")
     assert not Path("/nowhere").exists()
+
+
+@pytest.mark.slow
+def test_agent_run_on_a_remote_model_notes_that_threads_do_not_apply_and_flies(llama_server, tmp_path):
+    proc = agent("run", "--backend", "openai", "--base-url", llama_server.url, "--model", "smollm2", "--threads", "1",
+                 "--strategy", "compact", "--timeout", "10", "--latency", "none", "--max-tokens", "48", "--quiet",
+                 "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    assert "note: --threads does not apply to a remote model (it runs on the server's compute); ignored" in proc.stdout
+    result = json.loads((tmp_path / "run" / "pe1_e3_i3_seed0" / "result.json").read_text())
+    assert result["decisions"] == 2

@@ -1,5 +1,6 @@
-"""`agent compare`: a study runs end to end, resumes after a kill without duplicates, and a
-memory cap too small for a model is an out-of-memory row while the study goes on."""
+"""`agent compare`: a study runs end to end, resumes after a kill without duplicates, and a model
+served through base_url takes part, marked remote. (Memory caps, broken model files and killed
+workers: tests/faults.)"""
 import json
 import os
 import signal
@@ -125,16 +126,21 @@ def test_small_study_end_to_end_report_has_every_column_with_real_values(tmp_pat
 
 
 @pytest.mark.slow
-def test_a_memory_cap_too_small_for_the_model_is_an_out_of_memory_row_and_the_study_goes_on(tmp_path):
-    study = build({"name": "tiny", "models": ["smollm2-135m"], "baselines": ["naive"], "scenarios": ["pe1_e1_i3"],
-                   "seeds": 2, "profiles": {"tiny": {"threads": 1, "memory_gib": 0.8, "n_ctx": 8192}}, "profile": "tiny",
-                   "env": {"episode_timeout": 30.0}}, "tiny.toml")
+def test_a_model_served_through_base_url_completes_an_onboard_study_and_is_marked_remote(llama_server, tmp_path):
+    study = build({"name": "remote", "models": [{"name": "smollm2-135m", "backend": "openai", "base_url": llama_server.url}],
+                   "strategies": ["compact"], "baselines": ["naive"], "scenarios": ["pe1_e1_i3"], "seeds": 1,
+                   "profile": "onboard", "env": {"episode_timeout": 20.0}, "run": {"max_tokens": 48}}, "remote.toml")
     records = run_study(study, tmp_path).records()
-    model = [r for r in records.values() if r["job"]["model"]]
-    naive = [r for r in records.values() if r["job"]["policy"]]
-    assert len(model) == 2 and all(r["status"] == "out_of_memory" for r in model), [r.get("error") for r in model]
-    # The naive baseline flies under the same 0.8 GiB cap (its process maps about 0.5; the model with an 8k context, 1.1).
-    assert len(naive) == 2 and all(r["status"] == "ok" for r in naive), [r.get("error") for r in naive]
-    assert all("does not fit in 0.8 GiB" in r["error"] for r in model), [r["error"] for r in model]
-    report = write_report(tmp_path).read_text()
-    assert "out of memory" in report
+    served = next(r for r in records.values() if r["job"]["model"])
+    naive = next(r for r in records.values() if r["job"]["policy"])
+    assert served["status"] == "ok", served.get("error")
+    # threads and the 2 GiB cap bind this process, not the server: recorded as not applicable
+    assert served["remote"] is True and served["not_applicable"] == ["threads", "memory_gib"] and served["cores"] is None
+    assert served["operator"]["base_url"] == llama_server.url and served["operator"]["not_applicable"] == ["threads"]
+    res = served["result"]
+    assert res["decisions"] >= 1 and res["charged_latency_total"] >= res["latency_mean"] * res["decisions"] > 0
+    assert naive["status"] == "ok" and naive["remote"] is False and len(naive["cores"]) == 1
+    rows = _rows(write_report(tmp_path).read_text(), "PE1_E1_I3")
+    cells = dict(zip(rows[0], next(r for r in rows[1:] if r[0].startswith("smollm2"))))
+    assert cells["model / baseline"] == "smollm2-135m@openai (remote)" and cells["peak mem [MB]"] == "-"
+    assert float(cells["latency p50 [ms]"]) > 0

@@ -140,7 +140,7 @@ def test_malformed_models_toml_names_file_entry_and_field(env, edit, message):
     assert message in str(err.value)
 
 
-def test_remote_models_need_a_key_and_never_show_it(monkeypatch):
+def test_remote_models_need_a_key_and_do_not_show_it_in_repr_or_describe(monkeypatch):
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     with pytest.raises(BackendError) as err:
@@ -148,7 +148,7 @@ def test_remote_models_need_a_key_and_never_show_it(monkeypatch):
     assert str(err.value) == ("no API key: set OPENAI_API_KEY (or give base_url of a local OpenAI-compatible server)")
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test-secret-123")
     b = backends.load("gpt-4o-mini")
-    assert "sk-test-secret-123" not in repr(b) + str(b.describe()) + repr(vars(b).keys())
+    assert "sk-test-secret-123" not in repr(b) + str(b.describe())  # files and logs: tests/faults/test_fault_keys.py
     assert b.describe()["model"] == "gpt-4o-mini" and b.mode == "tools"
     rows = {r["name"]: r for r in backends.list_models()}
     assert rows["gpt-4o-mini"]["remote"] is True and rows["gpt-4o-mini"]["installed"] is None

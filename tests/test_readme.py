@@ -1,0 +1,43 @@
+"""The README's command reference is what `--help` says: the same options, and the same defaults where
+the parser has them."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from agent.cli import _parser
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+
+def _documented(command: str) -> dict[str, str]:
+    """option -> default cell, from the table after the reference's "`agent COMMAND" paragraph."""
+    lines = README.split("### Command reference")[1].split(f"`agent {command}")[1].splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
+    table = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        table.append(line)
+    rows = [re.match(r"\| `(--[a-z-]+)[^`]*` \| ([^|]+) \|", ln) for ln in table]
+    return {m.group(1): m.group(2).strip() for m in rows if m}
+
+
+def _parsed(command: str) -> dict[str, object]:
+    sub = next(a for a in _parser()._actions if a.dest == "command").choices[command]
+    return {a.option_strings[-1]: a.default for a in sub._actions if a.option_strings and a.dest != "help"}
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_the_readme_documents_exactly_the_options_of_help(command):
+    assert sorted(_documented(command)) == sorted(_parsed(command))
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_the_readme_states_the_parsers_defaults(command):
+    documented = _documented(command)
+    for option, default in _parsed(command).items():
+        if default not in (None, False):
+            assert documented[option].strip("`") == str(default), option
