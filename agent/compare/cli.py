@@ -18,6 +18,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, help="replace the study's seeds by range(N)")
     p.add_argument("--baselines", help="comma-separated: replace the study's baselines ('' for none)")
     p.add_argument("--profile", help="replace the study's compute profile (onboard, ground, ...)")
+    p.add_argument("--executor", choices=("local", "ray"),
+                   help="where batches run: this machine's processes (default) or a Ray cluster; overrides the study's")
+    p.add_argument("--address", help="the Ray cluster to use, as `ray start --head` prints it (e.g. 10.0.0.1:6379, "
+                                     "or auto); implies --executor ray; without it Ray starts a private local cluster")
+
+
+def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any:
+    """The executor a study runs on; Ray is imported only when asked for (it is an optional extra)."""
+    if kind == "ray":
+        from agent.compare.ray_executor import RayExecutor
+
+        return RayExecutor(address, workers)
+    from agent.compare.executor import LocalExecutor
+
+    return LocalExecutor(workers)
 
 
 def _study(args: argparse.Namespace) -> Any:
@@ -59,9 +74,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    kind = args.executor or ("ray" if args.address else study.executor)
+    if args.address and kind != "ray":
+        raise StudyError(f"--address {args.address} is for the Ray executor; drop --executor local or the address")
+    executor = make_executor(kind, address=args.address, workers=args.workers)
     from agent.compare.executor import max_workers
 
-    if args.workers and args.workers > max_workers(study.profile):
+    if kind == "local" and args.workers and args.workers > max_workers(study.profile):
         print(f"note: --workers {args.workers} is more than this machine's cores allow at "
               f"{study.profile.resolved_threads()} thread(s) each; running {max_workers(study.profile)}")
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -78,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
                 last = f"{record['key']}: {record['status']}" + (f", CA {ca:.1f} m" if ca is not None else "")
             progress.update(task, completed=done, total=total, last=last)
 
-        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress)
+        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress,
+                  executor=executor)
     path = write_report(out, title=study.name)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
     return 0

@@ -8,11 +8,15 @@ part of the spec (`prepare`), so it runs under any executor without the executor
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import queue as queue_mod
 import signal
+import sys
+import types
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from typing import Any
 
 from agent.compare.limits import thread_env, usable_cores
@@ -35,6 +39,22 @@ def exit_reason(code: int | None) -> str:
         except ValueError:
             return f"killed by signal {-code}"
     return f"exited with code {code}"
+
+
+@contextlib.contextmanager
+def bare_main() -> Iterator[None]:
+    """Spawn without the parent's `__main__` (the agent script, pytest, a Ray worker's loop).
+
+    A spawned child re-runs its parent's main script unless told otherwise; a batch needs nothing
+    from it (its target is importable), and a Ray worker's main would import Ray into the child
+    and inflate the memory it starts with under the cap. So every batch starts the same lean way.
+    """
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
 
 
 class Executor(ABC):
@@ -86,7 +106,8 @@ class LocalExecutor(Executor):
         os.environ.update(env)  # a spawned child reads them before OpenMP and BLAS start
         try:
             p = self._ctx.Process(target=batch_main, args=(spec, self._queue, os.getpid()), daemon=True)
-            p.start()
+            with bare_main():
+                p.start()
         finally:
             for k, v in saved.items():
                 if v is None:

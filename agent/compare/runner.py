@@ -61,8 +61,9 @@ def batch_spec(jobs: list[Job], out: Path, study: Study, prepare: str | None) ->
     except OSError:
         registry = None
     files = sorted({j.model for j in jobs if j.model and os.path.isfile(os.path.expanduser(j.model))})
-    return {"jobs": [j.to_dict() for j in jobs], "out_dir": str(out), "study": study.name, "prepare": prepare,
-            "registry": registry, "driver": {"host": socket.gethostname(), "files": files}}
+    return {"jobs": [j.to_dict() for j in jobs], "out_dir": str(out.resolve()), "study": study.name,
+            "prepare": prepare, "registry": registry,
+            "driver": {"host": socket.gethostname(), "files": files, "cwd": os.getcwd()}}
 
 
 def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, batch_size: int = 5,
@@ -83,6 +84,8 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     if on_progress:
         on_progress(finished, total, None)
     if not pending:
+        if executor:
+            executor.close()
         return store
     todo = [batch_spec(b, out, study, prepare) for b in batches(pending, batch_size)]
     executor = executor or LocalExecutor(workers)

@@ -11,6 +11,7 @@ its results file already holds and a report can group rows without guessing.
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
     seeds = 5                      # or a list: [0, 1, 2]
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
+    executor = "local"             # or "ray" (agent compare --executor overrides it)
     [env]                          # simulator options, e.g. episode_timeout = 240
     [run]                          # interval, burn, mode, on_failure, max_tokens
 """
@@ -31,7 +32,8 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
 RUN_KEYS = {"interval", "burn", "mode", "on_failure", "max_tokens", "temperature"}
 TOP_KEYS = {"name", "description", "models", "strategies", "baselines", "scenarios", "seeds", "profile",
-            "profiles", "env", "run"}
+            "profiles", "env", "run", "executor"}
+EXECUTORS = ("local", "ray")
 
 
 class StudyError(ValueError):
@@ -96,6 +98,7 @@ class Study:
     jobs: list[Job]
     profile: Profile
     description: str = ""
+    executor: str = "local"  # where batches run: this machine's processes, or a Ray cluster
 
     def groups(self) -> dict[tuple[str, str, str], list[Job]]:
         out: dict[tuple[str, str, str], list[Job]] = {}
@@ -177,6 +180,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
+    executor = data.get("executor", "local")
+    _require(executor in EXECUTORS, where, f"executor {executor!r}: choose from {', '.join(EXECUTORS)}")
 
     jobs = []
     for model, backend, base_url in models:
@@ -189,7 +194,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         for sc in scenarios:
             for seed in seeds:
                 jobs.append(Job(sc, seed, "-", profile, policy=b, run=run, env=env))
-    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")))
+    return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")),
+                 executor)
 
 
 def read(path: str | Path) -> dict[str, Any]:
