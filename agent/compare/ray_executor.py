@@ -59,8 +59,7 @@ def run_on_node(spec: dict[str, Any]) -> Iterator[dict[str, Any]]:
     import ray
 
     ctx = ray.get_runtime_context()
-    where = {"node_id": ctx.get_node_id(), "node_ip": ray.util.get_node_ip_address(),
-             "assigned": ctx.get_assigned_resources()}
+    where = {"node_id": ctx.get_node_id(), "assigned": ctx.get_assigned_resources()}  # host, CPU: `environment`
     cwd = spec.get("driver", {}).get("cwd")
     if cwd and os.path.isdir(cwd):  # relative model paths mean what they meant on the driver
         os.chdir(cwd)
