@@ -17,6 +17,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from agent.compare.diff import differences
+from agent.compare.report import write_report
 from agent.compare.runner import run_study
 from agent.compare.store import ResultStore
 from agent.compare.study import Profile, StudyError, build
@@ -93,6 +95,11 @@ def test_ray_flies_the_same_episodes_as_the_local_executor(cluster, tmp_path):
             assert rec["result"]["closest_approach"] == local[key]["result"]["closest_approach"], key
         else:
             assert rec["result"]["decisions"] == local[key]["result"]["decisions"] > 0
+    write_report(tmp_path / "ray")
+    write_report(tmp_path / "local")
+    found = differences(tmp_path / "ray", tmp_path / "local")  # every results.csv column but timings
+    assert [d for d in found if not d.startswith("smollm2")] == []
+    assert differences(tmp_path / "ray", ROOT / "results" / "baselines")[:1] != []  # it does see other rows
 
 
 def _study_file(tmp_path: Path, **extra: str) -> Path:
