@@ -197,3 +197,11 @@ def test_without_ray_the_ray_executor_is_one_line_naming_the_extra(tmp_path):
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [
         "error: the ray executor needs Ray: pip install -e '.[ray]' (make setup installs it)"]
     assert not (tmp_path / "o" / "results.jsonl").exists()
+
+
+def test_an_address_where_no_cluster_answers_is_one_line_at_once(tmp_path):
+    port = _free_port()  # nothing listens there
+    run = subprocess.run([AGENT, "compare", str(_study_file(tmp_path)), "--address", f"127.0.0.1:{port}",
+                          "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    assert f"error: --address 127.0.0.1:{port}: no Ray cluster answers there" in run.stderr.splitlines()[-1]

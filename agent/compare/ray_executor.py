@@ -15,6 +15,7 @@ the runner turns the unfinished episodes into `error` rows. Ray never retries a 
 from __future__ import annotations
 
 import os
+import socket
 import sys
 from collections.abc import Iterator
 from typing import Any
@@ -49,6 +50,18 @@ def node_capacity(node_resources: dict[str, float], ask: dict[str, Any]) -> int:
     if "memory" in ask:
         fits = min(fits, int(node_resources.get("memory", 0) // ask["memory"]))
     return max(0, fits)
+
+
+def reachable(address: str, timeout: float = 10.0) -> None:
+    """A HOST:PORT that nothing answers is a StudyError now, not minutes of Ray retrying it."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", ray:// and the like: Ray resolves them
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise StudyError(f"--address {address}: no Ray cluster answers there ({exc.strerror or exc}); start one "
+                         "with `ray start --head` and give the address it prints") from None
 
 
 def run_on_node(spec: dict[str, Any]) -> Iterator[dict[str, Any]]:
@@ -102,6 +115,8 @@ class RayExecutor(Executor):
         if ray.is_initialized():
             return ray
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
+        if self.address:
+            reachable(self.address)
         try:
             if self.address:
                 ray.init(address=self.address, log_to_driver=False, logging_level="WARNING")
