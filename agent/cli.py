@@ -23,6 +23,20 @@ class UsageError(Exception):
     """A mistake on the command line or in a file the user gave; printed as one line."""
 
 
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exception types that mean "the user asked for something wrong": one line, exit 2.
+
+    Each is raised only where a user's input (flags, study and models files, model files,
+    servers) is checked; every other exception is a defect of ours and keeps its traceback.
+    """
+    from agent.compare.study import StudyError
+    from agent.fewshot import FewShotConfigError
+    from agent.strategies import StrategyError
+    from backends import BackendError
+
+    return (UsageError, StrategyError, FewShotConfigError, StudyError, BackendError)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="agent", description="Fly KSPDG's games with a language model, offline.")
     sub = p.add_subparsers(dest="command")
@@ -33,14 +47,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--policy", choices=list(POLICIES), help="fly a baseline or the mpc expert instead of a model")
     run.add_argument("--scenario", default=DEFAULT_SCENARIO,
                      help="pe1_e{1..4}_i{1..4}, lbg1_lg{0,1,2}_i{1,2} or sb1_e1_i{1..5} (default %(default)s)")
-    run.add_argument("--strategy", help=f"e.g. augmented+fewshot, compact+fewshot, cot, finetuned, baseline (default: "
-                                        f"the one a tuned model was trained for, else {DEFAULT_STRATEGY})")
+    run.add_argument("--strategy", help=f"parts joined with +: baseline, augmented, compact, fewshot, cot, finetuned, "
+                                        f"reasoning, tuned (default: the one a tuned model was trained for, else "
+                                        f"{DEFAULT_STRATEGY})")
     run.add_argument("--mode", choices=list(MODES), default="constrained",
                      help="constrained: the grammar writes the call only; text: a line of free text, then the call "
                           "(still valid); free: free text and the tolerant parser")
     run.add_argument("--text-chars", type=int, default=DEFAULT_TEXT_CHARS,
                      help="--mode text: longest line of text before the call (default %(default)s)")
-    run.add_argument("--episodes", type=int, default=1)
+    run.add_argument("--episodes", type=int, default=1, help="episodes to fly (default %(default)s)")
     run.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed+i")
     run.add_argument("--latency", default="measured",
                      help="measured | calibrated | FIXED_MS | none: mission time charged per decision")
@@ -52,11 +67,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--action-duration", type=float, default=None,
                      help="seconds each KSPDG step holds a command (burn_vec[3]); KSPDG samples its closest approach "
                           "at every step end (default 0.4, the paper's agent)")
-    run.add_argument("--on-failure", choices=["coast", "hold"], default="coast")
-    run.add_argument("--threads", type=int, help="CPU threads for a local model")
-    run.add_argument("--n-ctx", type=int, help="context length for a local model")
+    run.add_argument("--on-failure", choices=["coast", "hold"], default="coast",
+                     help="after a failed reply: coast, or hold the last command (default %(default)s)")
+    run.add_argument("--threads", type=int, help="CPU threads for a local model (not applicable to a remote one)")
+    run.add_argument("--n-ctx", type=int, help="context length (for a remote model: the prompt budget)")
     run.add_argument("--max-tokens", type=int, help="reply token cap")
-    run.add_argument("--temperature", type=float, default=0.0)
+    run.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (default %(default)s: greedy)")
     run.add_argument("--base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8080/v1")
     run.add_argument("--out", help="folder for transcripts, results and plots (default runs/<time>)")
     run.add_argument("--timeout", type=float, help="episode timeout in mission seconds (default KSPDG's 240)")
@@ -118,23 +134,34 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted: transcripts and finished results are kept", file=sys.stderr)
         return 130
-    except Exception as exc:  # one line for the user's mistakes; tracebacks only for our bugs
-        if _is_user_error(exc):
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        raise
+    except _user_errors() as exc:  # one line for the user's mistakes; tracebacks only for our bugs
+        from backends.secrets import redact
+
+        print(f"error: {redact(str(exc))}", file=sys.stderr)
+        return 2
     return 0
 
 
-def _is_user_error(exc: Exception) -> bool:
-    from agent.fewshot import FewShotConfigError
-    from agent.strategies import StrategyError
-
+def _checked(what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Call a validator on user input, turning its ValueError into a one-line UsageError."""
     try:
-        from backends import BackendError
-    except Exception:  # pragma: no cover - backends always imports
-        BackendError = ()  # type: ignore[assignment]
-    return isinstance(exc, (UsageError, StrategyError, FewShotConfigError, BackendError, ValueError, FileNotFoundError))
+        return fn(*args, **kwargs)
+    except ValueError as exc:
+        raise UsageError(f"{what}: {exc}") from None
+
+
+def _bound(flag: str, value: float | None, least: float, *, strict: bool = False) -> None:
+    """A numeric flag at least `least` (or above it, `strict`); None means "not given"."""
+    if value is not None and (value < least or (strict and value == least)):
+        raise UsageError(f"{flag} {value:g}: must be {'greater than' if strict else 'at least'} {least:g}")
+
+
+def _out_folder(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {path}: cannot create the folder ({exc.strerror}); give a writable folder") from None
+    return path
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -143,22 +170,31 @@ def _run(args: argparse.Namespace) -> int:
     from agent.loop import check_latency, run_episode
     from agent.plots import plot_run, steps_array
     from agent import transcript as tr
+    from backends.secrets import secrets
 
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
         raise UsageError("give --policy or --model, not both")
-    latency = check_latency(args.latency)
+    latency = _checked("--latency", check_latency, args.latency)
+    for flag, value in (("--interval", args.interval), ("--burn", args.burn), ("--timeout", args.timeout),
+                        ("--action-duration", args.action_duration)):
+        _bound(flag, value, 0, strict=True)
+    for flag, value, least in (("--temperature", args.temperature, 0), ("--threads", args.threads, 1),
+                               ("--n-ctx", args.n_ctx, 256), ("--max-tokens", args.max_tokens, 1)):
+        _bound(flag, value, least)
     env_options = {"episode_timeout": args.timeout} if args.timeout else {}
-    env = sim.make(args.scenario, **env_options)
+    env = _checked("--scenario", sim.make, args.scenario, **env_options)
     operator = build_operator(policy=args.policy, model=args.model, backend=args.backend, strategy=args.strategy,
                               mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
                               temperature=args.temperature, base_url=args.base_url,
                               episode_timeout=args.timeout or 240.0, scenario=args.scenario,
                               text_chars=args.text_chars)
-    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
     con = console()
+    for option in getattr(getattr(operator, "backend", None), "not_applicable", ()):
+        con.print(f"note: --{option.replace('_', '-')} does not apply to a remote model (it runs on the server's "
+                  "compute); ignored", style="yellow")
     cost_model = None
     if args.policy and latency == "calibrated":
         con.print("a baseline asks no model: under --latency calibrated its decisions cost no mission time")
@@ -194,7 +230,7 @@ def _run(args: argparse.Namespace) -> int:
                                      latency=latency, on_failure=args.on_failure, transcript=transcript,
                                      scenario=args.scenario, on_update=lambda u: live.update(status_line(u)),
                                      cost_model=cost_model, action_duration=duration)
-        (folder / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        (folder / "result.json").write_text(json.dumps(tr.plain(result.to_dict(), secrets()), indent=2))
         with open(out / "results.jsonl", "a") as f:
             f.write(tr.to_json_line(result.to_dict()))
         plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
@@ -236,7 +272,7 @@ def _replay(args: argparse.Namespace) -> int:
     path = Path(args.transcript)
     if not path.is_file():
         raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
-    records = list(tr.read(path))
+    records = _checked(str(path), lambda: list(tr.read(path)))
     con = Console()
     header = next((r for r in records if r.get("type") == "header"), {})
     con.print(f"[bold]{header.get('operator', {}).get('strategy', header.get('operator', ''))}[/] "

@@ -39,6 +39,16 @@ class Conversation:
         self.turns.append(Turn(role, content, self.count_tokens(content) + MESSAGE_OVERHEAD, pinned))
         self._trim()
 
+    def pop(self) -> Turn:
+        """Withdraw the last turn (a question that got no answer)."""
+        return self.turns.pop()
+
+    def shrink(self, factor: float = 0.75) -> None:
+        """Lower the budget below what the history holds now and trim to it (the model's context was
+        smaller than counted)."""
+        self.budget = max(256, int(min(self.budget, self.tokens) * factor))
+        self._trim()
+
     @property
     def tokens(self) -> int:
         """Estimated prompt tokens of the whole conversation."""

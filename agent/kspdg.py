@@ -19,6 +19,9 @@ and conversions the body frame's roll (`sim.frames`); the default is PE1 I3's me
 
 The other games' environments take the same agent, told its game: `LLMOperatorAgent(model=...,
 game="lbg1")` for `LBG1_LG*_Env` (21-float observations), `game="sb1"` for `SB1_E1_I*_Env`.
+An observation the game hands over broken (NaN, infinite, wrong length, not numbers) never
+reaches the operator: it is a counted failed decision (`decisions`, source "input") and the
+vessel coasts or holds, as after a bad reply.
 KSPDG stays an optional import: without it the class still works under the same call pattern.
 """
 from __future__ import annotations
@@ -26,6 +29,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from sim import observation as ob
+
+OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
 
 try:  # pragma: no cover - exercised only where KSPDG is installed
     from kspdg.agent_api.base_agent import KSPDGBaseAgent
@@ -60,6 +67,11 @@ class LLMOperatorAgent(KSPDGBaseAgent):
 
             roll_deg = sim.roll_of(scenario) if scenario else DEFAULT_ROLL_DEG
         self.roll_deg = float(roll_deg)
+        import sim
+
+        game = (getattr(getattr(operator, "game", None), "name", None) or options.get("game")
+                or (sim.game_of(scenario) if scenario else "pe1"))
+        self.obs_len = OBS_LEN[game]  # what a sound observation of this game holds
         if hasattr(operator, "roll_deg"):
             operator.roll_deg = self.roll_deg
         self.operator = operator
@@ -77,21 +89,41 @@ class LLMOperatorAgent(KSPDGBaseAgent):
         """KSPDG calls this with its observation list (15, 21 or 18 floats) at every step; returns a
         KSPDG action dict at a decision, a coast when the burn limit ends, and None (keep flying)
         otherwise."""
-        from agent.operator import COAST
+        from agent.operator import COAST, OperatorDecision
 
-        obs = np.asarray(observation, dtype=float)
-        t = float(obs[0])
-        if self._next is not None and t < self._next - 1e-9:
-            if self._fires_until is not None and t >= self._fires_until:
-                self._fires_until = None
-                return COAST.kspdg_action(self.action_duration)
-            return None
-        decision = self.operator.decide(obs)
+        obs, problem = check_observation(observation, self.obs_len)
+        if problem is not None:  # a broken observation is a failed decision now; the next one may be fine
+            decision = OperatorDecision(command=None, source="input", latency_s=0.0, error=f"bad observation: {problem}")
+            t = None
+        else:
+            t = float(obs[0])
+            if self._next is not None and t < self._next - 1e-9:
+                if self._fires_until is not None and t >= self._fires_until:
+                    self._fires_until = None
+                    return COAST.kspdg_action(self.action_duration)
+                return None
+            decision = self.operator.decide(obs)
         self.decisions.append(decision)
         command = decision.command
         if command is None:
             command = self._last if (self.on_failure == "hold" and self._last is not None) else COAST
         self._last = command
-        self._next = t + self.interval
-        self._fires_until = None if self.burn is None else t + float(decision.latency_s) + self.burn
+        if t is not None:
+            self._next = t + self.interval
+            self._fires_until = None if self.burn is None else t + float(decision.latency_s) + self.burn
         return command.kspdg_action(self.action_duration)
+
+
+def check_observation(observation: Any, length: int = ob.LEN) -> tuple[np.ndarray | None, str | None]:
+    """(the observation as `length` floats, None), or (None, what is wrong with it)."""
+    try:
+        obs = np.asarray(observation, dtype=float)
+    except (TypeError, ValueError) as exc:
+        return None, f"not a list of numbers ({exc})"
+    if obs.shape != (length,):
+        return None, f"expected {length} numbers, got shape {obs.shape}"
+    bad = np.flatnonzero(~np.isfinite(obs))
+    if len(bad):
+        names = ob.NAMES if length == ob.LEN else [f"[{i}]" for i in range(length)]
+        return None, "non-finite " + ", ".join(f"{names[i]}={obs[i]}" for i in bad)
+    return obs, None

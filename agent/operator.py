@@ -23,6 +23,7 @@ from agent.features import DEFAULT_HORIZON, Features
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
+from backends.base import BackendError, ContextOverflowError
 from sim.frames import DEFAULT_ROLL_DEG
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
@@ -151,6 +152,7 @@ class LLMOperator:
                                          max_turns=self.max_turns)
         self._pending_correction: str | None = None
         self._first = True
+        self._unanswered: BackendError | None = None  # the last ask's backend failure, if any
         if self.fewshot:
             self.fewshot.reset()
 
@@ -162,6 +164,7 @@ class LLMOperator:
     def describe(self) -> dict[str, Any]:
         """What produced the decisions, for results and transcripts (never a secret)."""
         info = dict(self.backend.describe()) if hasattr(self.backend, "describe") else {}
+        info.setdefault("remote", bool(getattr(self.backend, "remote", False)))
         info.update(strategy=self.strategy.name, game=self.game.name, action_format=self.format.name, mode=self.mode,
                     text_chars=self.text_chars or None, max_tokens=self.max_tokens,
                     temperature=self.temperature, seed=self.seed)
@@ -173,8 +176,9 @@ class LLMOperator:
         user = self.game.user_message(self.strategy, features, self._first)
         if not self.strategy.keeps_history:
             return self._single_turn(user)
-        if self._pending_correction:
-            user = self._pending_correction + "\n" + user
+        correction = self._pending_correction
+        if correction:
+            user = correction + "\n" + user
             self._pending_correction = None
         first, self._first = self._first, False
         manual = self.fewshot.check(features) if self.fewshot else None
@@ -184,6 +188,15 @@ class LLMOperator:
             return self._manual(features, manual, user)
 
         decision = self._ask(self.conversation.messages(), user)
+        if self._unanswered is not None:
+            # Nothing was answered, so the question is withdrawn and asked afresh (first message,
+            # correction and all) at the next decision, which is also the reconnect (the SDK retries
+            # with backoff); over the context, the history is cut shorter first.
+            self.conversation.pop()
+            self._first, self._pending_correction = first, correction
+            if isinstance(self._unanswered, ContextOverflowError):
+                self.conversation.shrink()
+            return decision
         self.conversation.add("assistant", decision.text, pinned=pin)
         if decision.command is None:
             self._pending_correction = CORRECTION.format(function=self.format.name)
@@ -197,9 +210,19 @@ class LLMOperator:
 
     def _ask(self, messages: list[dict[str, str]], user: str) -> OperatorDecision:
         """One backend call; a reply without a valid action is a failed decision (command None)."""
-        cpu_start = time.thread_time()
-        decision = self.backend.decide(messages, self.format, max_tokens=self.max_tokens,
-                                       temperature=self.temperature, seed=self.seed)
+        cpu_start, start = time.thread_time(), time.perf_counter()
+        self._unanswered = None
+        try:
+            decision = self.backend.decide(messages, self.format, max_tokens=self.max_tokens,
+                                           temperature=self.temperature, seed=self.seed)
+        except BackendError as exc:
+            # A dead server, a timeout, a prompt over the context: a counted failure, never the end
+            # of the flight (the caller withdraws the question)
+            self._unanswered = exc
+            overflow = isinstance(exc, ContextOverflowError)
+            return OperatorDecision(command=None, source="model", latency_s=time.perf_counter() - start,
+                                    error=f"{'context overflow' if overflow else 'backend unavailable'}: {exc}",
+                                    new_messages=[{"role": "user", "content": user}])
         cpu_s = time.thread_time() - cpu_start
         new = [{"role": "user", "content": user}, {"role": "assistant", "content": decision.text}]
         common = dict(source="model", latency_s=decision.latency_s, text=decision.text, new_messages=new,

@@ -11,11 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from typing import Any
 from urllib.parse import urlparse
 
-from backends.base import Backend, BackendError, Decision, Message, parse_reply
+from backends.base import Backend, BackendError, ContextOverflowError, Decision, Message, parse_reply
+from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
 
 try:
@@ -27,12 +29,16 @@ __all__ = ["OpenAIBackend", "MODES"]
 
 MODES = ("tools", "json_schema", "grammar", "free")
 _LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "0.0.0.0"}
+# how servers word a prompt over the context (OpenAI, llama-cpp-python, vLLM, llama.cpp's server)
+_CONTEXT_WORDS = re.compile(r"context length|context window|maximum context|exceeds? the context|too many tokens", re.I)
 
 
 class OpenAIBackend(Backend):
     """Chat completions against `base_url` (default: OpenAI's API)."""
 
     name = "openai"
+    remote = True  # the server's own compute, not this process's, runs the model
+    profile_options = ("n_ctx",)  # the prompt budget applies; threads belong to the server
 
     def __init__(self, model: str, *, model_name: str | None = None, mode: str = "constrained",
                  base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", timeout: float = 30.0,
@@ -45,6 +51,7 @@ class OpenAIBackend(Backend):
         self.timeout, self.max_retries = float(timeout), int(max_retries)
         self.json_schema_style = json_schema_style
         self._n_ctx = int(n_ctx or 16385)
+        register_key_variable(api_key_env)  # whatever this process writes from now on is redacted of it
         key = os.environ.get(api_key_env)
         local = base_url is not None and (urlparse(base_url).hostname or "") in _LOCAL_HOSTS
         if not key:
@@ -58,13 +65,18 @@ class OpenAIBackend(Backend):
         return self._n_ctx
 
     def count_tokens(self, text: str) -> int:
-        """An upper-side estimate (no local tokenizer for remote models): ~3.5 characters a token."""
-        return max(1, math.ceil(len(text) / 3.5))
+        """An upper-side estimate (no local tokenizer for remote models): a token per digit and per
+        punctuation mark (the small models' tokenizers split numbers digit by digit), ~3.5 characters
+        a token for the rest; within 3% above the SmolLM2, Qwen2.5 and Gemma 3 counts of our prompts."""
+        digits = sum(c.isdigit() for c in text)
+        marks = sum(not c.isalnum() and not c.isspace() for c in text)
+        return max(1, digits + marks + math.ceil((len(text) - digits - marks) / 3.5))
 
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "model": self.model_name, "remote_model": self.model, "base_url": self.base_url,
                 "mode": self.mode, "timeout_s": self.timeout, "max_retries": self.max_retries, "n_ctx": self._n_ctx,
-                "path": None, "sha256": None, "threads": None}
+                "path": None, "sha256": None, "threads": None, "remote": True,
+                "not_applicable": list(self.not_applicable)}
 
     def close(self) -> None:
         self._client.close()
@@ -119,6 +131,9 @@ class OpenAIBackend(Backend):
         except openai.NotFoundError as exc:
             raise BackendError(f"{self._where()} has no model {self.model!r} ({exc.status_code}); fix the model id") from None
         except openai.APIStatusError as exc:
+            if _CONTEXT_WORDS.search(_short(exc)):
+                raise ContextOverflowError(f"{self._where()} says the prompt is over the model's context "
+                                           f"({exc.status_code}: {_short(exc)}); give the server's context as n_ctx") from None
             raise BackendError(f"{self._where()} refused the request ({exc.status_code}: {_short(exc)}); "
                                f"mode {self.mode!r} may be unsupported there, try another mode") from None
         latency = time.perf_counter() - start

@@ -17,7 +17,8 @@ from typing import Any
 
 from grammars import gbnf
 from grammars.actions import DT, FT, RT, Action, DiscreteAction, ParseError, ThrottleAction
-from grammars.program import PRINTABLE, TEXT_CHARS, Choice, Lit, Num, Program, Text
+from grammars.free import parse_free
+from grammars.program import PRINTABLE, Choice, Lit, Num, Program, Text, clean_text
 
 __all__ = ["ActionFormat", "action_format", "NAMES", "load_text"]
 
@@ -81,14 +82,6 @@ def _format_number(x: float, decimals: int) -> str:
     return s
 
 
-def _clean_reasoning(text: str, max_chars: int, chars: frozenset[str] = TEXT_CHARS) -> str:
-    """Make free text fit the reasoning grammar (or the preamble's, `chars`): one line, bounded."""
-    if chars is TEXT_CHARS:
-        text = text.replace('"', "'").replace("\\", "/")
-    text = "".join(ch if ch in chars else " " for ch in text.replace("\n", " "))
-    return re.sub(r" {2,}", " ", text).strip()[:max_chars].rstrip()
-
-
 @dataclass(frozen=True, eq=False)
 class ActionFormat:
     """A reply shape: grammar (`gbnf`), JSON schema, OpenAI tool, parsers and serialiser."""
@@ -136,14 +129,14 @@ class ActionFormat:
         """The reply text the grammar accepts for `action` (numbers rounded and clamped); with a
         preamble, the action's reasoning is the line of text before the call."""
         if self.preamble_max_chars:
-            line = _clean_reasoning(action.reasoning or "", self.preamble_max_chars, PRINTABLE)
+            line = clean_text(action.reasoning or "", self.preamble_max_chars, PRINTABLE)
             return line + "\n" + self._call(action if self.reasoning else type(action)(**{**action.__dict__, "reasoning": None}))
         return self._call(action)
 
     def _call(self, action: Action) -> str:
         head = ""
         if self.reasoning:
-            head = f'"reasoning": "{_clean_reasoning(action.reasoning or "", self.reasoning_max_chars)}", '
+            head = f'"reasoning": "{clean_text(action.reasoning or "", self.reasoning_max_chars)}", '
         if self.name == "apply_throttle":
             if not isinstance(action, ThrottleAction):
                 raise TypeError(f"apply_throttle serialises a ThrottleAction, not {type(action).__name__}")
@@ -209,8 +202,6 @@ class ActionFormat:
 
     def parse_free(self, text: str) -> Action:
         """Tolerant: find the action in free text (function-call JSON, `f({...})`, `throttles: [..]`)."""
-        from grammars.free import parse_free
-
         return parse_free(self, text)
 
 

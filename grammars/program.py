@@ -11,15 +11,28 @@ decimals), Choice (one of a few words) and Text (up to N characters of reasoning
 """
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
-__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "PRINTABLE", "State"]
+__all__ = ["Lit", "Num", "Choice", "Text", "Program", "TEXT_CHARS", "PRINTABLE", "State", "clean_text"]
 
 # printable ASCII without '"' and '\\' - the GBNF's reasoning-char class [ !#-\[\]-~]
 TEXT_CHARS = frozenset(chr(c) for c in range(0x20, 0x7F)) - {'"', "\\"}
 # all printable ASCII - the GBNF's preamble-char class [ -~] (text outside the JSON needs no escapes)
 PRINTABLE = frozenset(chr(c) for c in range(0x20, 0x7F))
+
+
+def clean_text(text: str, max_chars: int, chars: frozenset[str] = TEXT_CHARS) -> str:
+    """Make free text fit a Text piece (or the preamble's `chars`): one line of printable ASCII,
+    no quote or backslash inside JSON, at most `max_chars`."""
+    if chars is TEXT_CHARS:
+        text = text.replace('"', "'").replace("\\", "/")
+    text = "".join(ch if ch in chars else " " for ch in text.replace("\n", " "))
+    return re.sub(r" {2,}", " ", text).strip()[:max_chars].rstrip()
+
+
 DIGITS = frozenset("0123456789")
 
 State = tuple[int, Hashable]

@@ -75,3 +75,8 @@ def test_text_mode_keeps_the_models_words_before_a_call_that_cannot_fail(smollm2
     # the text is the model's own: it wrote some, the grammar forced only the call's syntax
     assert any(d["action"].get("reasoning") for d in model)
     assert all(d["completion_tokens"] - d["forced_tokens"] > 3 for d in model)
+
+
+def test_with_kspdg_installed_the_adapter_is_a_real_kspdg_agent():
+    base_agent = pytest.importorskip("kspdg.agent_api.base_agent", reason="kspdg is not installed here")
+    assert issubclass(LLMOperatorAgent, base_agent.KSPDGBaseAgent)

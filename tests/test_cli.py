@@ -103,3 +103,39 @@ def test_calibrated_run_uses_the_cached_cost_model_and_reports_its_fit(tmp_path)
     result = json.loads((out / "pe1_e1_i3_seed0" / "result.json").read_text())
     assert result["info"]["latency"] == "calibrated" and result["charged_latency_total"] > 0
     assert result["latency_fit"]["thread_cpu"]["n"] == result["decisions"] - result["fewshot_decisions"]
+
+def test_a_defect_of_ours_keeps_its_traceback_while_a_users_mistake_is_one_line(monkeypatch, capsys):
+    """Only the user-error types become one line: a plain ValueError from our code is a bug and propagates."""
+    import agent.cli as cli
+
+    def broken(args):
+        raise ValueError("an internal invariant broke")
+
+    monkeypatch.setattr(cli, "_run", broken)
+    with pytest.raises(ValueError, match="an internal invariant broke"):
+        main(["run", "--policy", "naive"])
+    monkeypatch.undo()
+    assert main(["run", "--policy", "naive", "--interval", "-1"]) == 2
+    assert capsys.readouterr().err == "error: --interval -1: must be greater than 0\n"
+
+
+@pytest.mark.parametrize("args,message", [
+    (["compare", "--report", "/nowhere/study"], "/nowhere/study: no results.jsonl here"),
+    (["compare", "studies/baselines.toml", "--workers", "0"], "--workers 0: must be at least 1"),
+    (["run", "--policy", "naive", "--timeout", "0"], "--timeout 0: must be greater than 0"),
+])
+def test_more_user_errors_are_one_line(args, message, capsys):
+    assert main(args) == 2
+    assert capsys.readouterr().err.startswith(f"error: {message}")
+    assert not Path("/nowhere").exists()
+
+
+@pytest.mark.slow
+def test_agent_run_on_a_remote_model_notes_that_threads_do_not_apply_and_flies(llama_server, tmp_path):
+    proc = agent("run", "--backend", "openai", "--base-url", llama_server.url, "--model", "smollm2", "--threads", "1",
+                 "--strategy", "compact", "--timeout", "10", "--latency", "none", "--max-tokens", "48", "--quiet",
+                 "--out", str(tmp_path / "run"))
+    assert proc.returncode == 0, proc.stderr
+    assert "note: --threads does not apply to a remote model (it runs on the server's compute); ignored" in proc.stdout
+    result = json.loads((tmp_path / "run" / "pe1_e3_i3_seed0" / "result.json").read_text())
+    assert result["decisions"] == 2

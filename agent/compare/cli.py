@@ -26,22 +26,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="latency = \"calibrated\": measure the missing cost models (on a quiet machine) and stop")
     p.add_argument("--metric", default="closest_approach", choices=["closest_approach", "closest_approach_continuous"],
                    help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
+    p.add_argument("--executor", choices=("local", "ray"),
+                   help="where batches run: this machine's processes (default) or a Ray cluster; overrides the study's")
+    p.add_argument("--address", help="the Ray cluster to use, as `ray start --head` prints it (e.g. 10.0.0.1:6379, "
+                                     "or auto); implies --executor ray; without it Ray starts a private local cluster")
+
+
+def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any:
+    """The executor a study runs on; Ray is imported only when asked for (it is an optional extra)."""
+    if kind == "ray":
+        from agent.compare.ray_executor import RayExecutor
+
+        return RayExecutor(address, workers)
+    from agent.compare.executor import LocalExecutor
+
+    return LocalExecutor(workers)
 
 
 def _study(args: argparse.Namespace) -> Any:
-    import tomllib
-    from pathlib import Path
-
-    from agent.compare.study import StudyError, build
+    from agent.compare.study import StudyError, build, read
 
     data: dict[str, Any] = {}
     where = "<flags>"
     if args.study:
-        path = Path(args.study)
-        if not path.is_file():
-            raise StudyError(f"{path}: no such study file; see studies/ for examples")
-        data = tomllib.loads(path.read_text())
-        where = str(path)
+        data = read(args.study)
+        where = str(args.study)
     for flag, key in (("models", "models"), ("strategies", "strategies"), ("modes", "modes"), ("scenarios", "scenarios"),
                       ("baselines", "baselines")):
         value = getattr(args, flag)
@@ -80,6 +89,11 @@ def run(args: argparse.Namespace) -> int:
     from agent.compare.report import write_report
     from agent.compare.runner import run_study
 
+    from agent.compare.study import StudyError
+
+    for flag, value in (("--workers", args.workers), ("--batch-size", args.batch_size)):
+        if value is not None and value < 1:
+            raise StudyError(f"{flag} {value}: must be at least 1")
     if args.report:
         path = write_report(args.report, metric=args.metric)
         print(f"report: {path}")
@@ -99,6 +113,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name}: {why}")
         print(f"cost models in {costs.dir}")
         return 0
+    kind = args.executor or ("ray" if args.address else study.executor)
+    if args.address and kind != "ray":
+        raise StudyError(f"--address {args.address} is for the Ray executor; drop --executor local or the address")
+    executor = make_executor(kind, address=args.address, workers=args.workers)
+    from agent.compare.executor import max_workers
+
+    if kind == "local" and args.workers and args.workers > max_workers(study.profile):
+        print(f"note: --workers {args.workers} is more than this machine's cores allow at "
+              f"{study.profile.resolved_threads()} thread(s) each; running {max_workers(study.profile)}")
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -118,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
                     last += f", score {score:,.1f}"
             progress.update(task, completed=done, total=total, last=last)
 
-        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress)
+        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress,
+                  executor=executor)
     path = write_report(out, title=study.name, metric=args.metric)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
     return 0

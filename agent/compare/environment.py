@@ -1,8 +1,10 @@
-"""What a result was measured on: package versions, simulator revision and commit, CPU, cores, date."""
+"""What a result was measured on: the machine (host, CPU model, cores), package versions, simulator
+revision and commit, date."""
 from __future__ import annotations
 
 import os
 import platform
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -55,6 +57,6 @@ def describe() -> dict[str, Any]:
     """The record stored beside every result."""
     import sim
 
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+    return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions(),
             "simulator_revision": sim.SIMULATOR_REVISION, "commit": commit()}

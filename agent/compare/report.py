@@ -19,6 +19,8 @@ import numpy as np
 from agent.compare import findings
 from agent.compare.cells import fmt as _fmt, job_mode, label as _label, name as _name, several_modes, several_profiles
 from agent.compare.store import ResultStore
+from backends.secrets import redact, secrets
+from agent.compare.study import StudyError
 
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("mode", "mode"), ("episodes", "n"),
@@ -110,6 +112,7 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
                                "episodes": len(ok), "status": "ok" if ok else recs[-1]["status"],
                                "error": None if ok else recs[-1].get("error")}
         row.update(_meta(ok[0] if ok else recs[-1]))
+        row["remote"] = any(r.get("remote") for r in recs)
         if ok:
             ok = sorted(ok, key=lambda r: r["job"]["seed"])
             res = [r["result"] for r in ok]
@@ -145,6 +148,8 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
             game = games.for_scenario(scenario)
             if game.summarise is not None:  # the game's own metrics (KSPDG's keys) replace pe1's
                 row.update(game.summarise(res))
+            if row["remote"]:  # the server's memory is not this process's
+                row["peak_mb"] = None
             if recs[0]["job"].get("policy"):  # no model: replies, tokens and rates do not apply
                 for k in ("failure_rate", "prompt_tokens", "new_prompt_tokens", "completion_tokens", "tokens_per_s"):
                     row[k] = None
@@ -161,7 +166,8 @@ def published_rows() -> list[dict[str, Any]]:
 def _table(rows: list[dict[str, Any]], columns: list[tuple[str, str]] = COLUMNS, show_profile: bool = False) -> list[str]:
     lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
     for row in rows:
-        name = _name(row["subject"]) + (f" [{row['profile']}]" if show_profile else "")
+        name = (redact(_name(row["subject"])) + (f" [{row['profile']}]" if show_profile else "")
+                + (" (remote)" if row.get("remote") else ""))
         if row["status"] != "ok":
             why = (row.get("error") or "").split(" (it loads")[0] if row["status"] == "out_of_memory" else (row.get("error") or "")[:80]
             cells = [name, row["strategy"], row["mode"], "0", f"**{row['status'].replace('_', ' ')}**: {why}"]
@@ -199,10 +205,11 @@ def _published_table(scenario: str | None) -> list[str]:
 def write_report(out_dir: str | Path, title: str | None = None, metric: str = METRIC) -> Path:
     """Write report.md, results.csv and plots/ from the results file in `out_dir`."""
     out = Path(out_dir)
-    store = ResultStore(out / "results.jsonl")
-    records = list(store.records().values())
+    if not (out / "results.jsonl").is_file():
+        raise StudyError(f"{out}: no results.jsonl here; give the folder a study wrote (`agent compare STUDY --out {out}`)")
+    records = list(ResultStore(out / "results.jsonl").records().values())
     if not records:
-        raise ValueError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
+        raise StudyError(f"{out}/results.jsonl holds no episodes; run `agent compare STUDY --out {out}` first")
     _write_csv(records, out / "results.csv")
     tables = aggregate(records, metric)
     plots = write_plots(records, tables, out / "plots", ylabel=_primary_label(tables))
@@ -224,6 +231,7 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
              "within 5 m, with the Wilson 95% interval; latency per model decision as measured (wall), "
              "charged/dec = mission time charged per model decision; failure rate = replies without a valid "
              "action over model decisions; tok/s = new prompt plus completion tokens per second of model time.", ""]
+    lines += machine_lines(records)
     if any(not s.startswith("pe1") for s in tables):  # the other games' columns are KSPDG's own figures
         lines += ["lbg1 and sb1 columns are KSPDG's metrics as its get_info samples them (at reset and at "
                   "every step's end): closest approaches, captures and score; sb1's score is the reward "
@@ -244,7 +252,7 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
               f"Simulator revision {env.get('simulator_revision', '1 (before the measured roll and the sampled metric)')}, "
               f"commit {env.get('commit') or 'not recorded'}.", ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    path.write_text(redact("\n".join(lines)))
     return path
 
 
@@ -254,6 +262,26 @@ def _durations(records: list[dict[str, Any]]) -> str:
     if not found:
         return "records from before the sampled metric: KSPDG columns unknown"
     return " / ".join(f"{d:g} s" for d in found) + " steps"
+def machine_lines(records: list[dict[str, Any]]) -> list[str]:
+    """Where the episodes ran and how loaded the machines were: latencies are measured wall time."""
+    lines = []
+    hosts: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in records:
+        if r.get("load_average") is not None:
+            hosts[(r.get("environment") or {}).get("host") or "this machine"].append(r)
+    for host, recs in sorted(hosts.items()):
+        load = np.array([r["load_average"] for r in recs])
+        cores = (recs[-1].get("environment") or {}).get("cores", "?")
+        lines.append(f"Machine load on {host} ({cores} cores) during the study, 1-minute load average as each of "
+                     f"its {len(recs)} episodes ended: median {np.median(load):.2f}, range {load.min():.2f}-{load.max():.2f}.")
+    shared = sum(r.get("dedicated_cores") is False for r in records)
+    if shared:
+        lines.append(f"{shared} episode(s) ran on cores another worker also held (no free core was left): "
+                     "their latencies were measured on shared cores.")
+    if any(r.get("remote") for r in records):
+        lines.append("Models marked (remote) are served by another process (an OpenAI-compatible server): their "
+                     "latency is charged as measured, the profile's threads and memory cap do not apply to them.")
+    return lines + [""] if lines else []
 
 
 def _flat(rec: dict[str, Any]) -> dict[str, Any]:
@@ -263,6 +291,8 @@ def _flat(rec: dict[str, Any]) -> dict[str, Any]:
            "policy": job.get("policy"), "strategy": job["strategy"], "profile": job["profile"]["name"],
            "threads": job["profile"]["threads"], "memory_gib": job["profile"]["memory_gib"],
            "peak_memory_mb": rec.get("peak_memory_mb"), "sha256": (rec.get("operator") or {}).get("sha256"),
+           "remote": bool(rec.get("remote")), "host": (rec.get("environment") or {}).get("host"),
+           "load_average": rec.get("load_average"),
            "finished_at": rec.get("finished_at")}
     for k, v in res.items():
         if not isinstance(v, (dict, list)):
@@ -272,7 +302,8 @@ def _flat(rec: dict[str, Any]) -> dict[str, Any]:
 
 
 def _write_csv(records: list[dict[str, Any]], path: Path) -> None:
-    rows = [_flat(r) for r in records]
+    keys = secrets()
+    rows = [{k: redact(v, keys) if isinstance(v, str) else v for k, v in _flat(r).items()} for r in records]
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]

@@ -6,7 +6,8 @@ its results file already holds and a report can group rows without guessing.
     name = "onboard"
     models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
               { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" },   # a model's own profile
-              { name = "smollm2-135m-mpc", strategies = ["tuned"] }]       # a model's own strategies
+              { name = "smollm2-135m-mpc", strategies = ["tuned"] },       # a model's own strategies
+              { name = "smollm2-135m", backend = "openai", base_url = "http://127.0.0.1:8080/v1" }]
     strategies = ["augmented+fewshot"]
     modes = ["constrained", "text", "free"]   # reply modes (default: [run] mode, else constrained)
     skip = [{ model = "smollm2-135m", mode = "free" }]   # cells not worth flying (any fields, lists allowed)
@@ -14,6 +15,7 @@ its results file already holds and a report can group rows without guessing.
     scenarios = ["pe1_e1_i3", "pe1_e3_i3"]
     seeds = 5                      # or a list: [0, 1, 2]
     profile = "onboard"            # built in: onboard, ground; or define [profiles.NAME]
+    executor = "local"             # or "ray" (agent compare --executor overrides it)
     [env]                          # simulator options, e.g. episode_timeout = 240
     [run]                          # interval, burn, action_duration, mode, on_failure, max_tokens
     [calibration]                  # latency = "calibrated": where cost models are kept, which workload
@@ -36,9 +38,10 @@ BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
 PROFILE_KEYS = {"threads", "memory_gib", "n_ctx", "latency"}
 RUN_KEYS = {"interval", "burn", "action_duration", "mode", "on_failure", "max_tokens", "temperature", "text_chars"}
 TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines", "scenarios", "seeds", "profile",
-            "profiles", "env", "run", "calibration", "skip"}
+            "profiles", "env", "run", "calibration", "skip", "executor"}
 SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
 CALIBRATION_KEYS = {"dir", "workload"}
+EXECUTORS = ("local", "ray")
 
 
 class StudyError(ValueError):
@@ -71,6 +74,7 @@ class Job:
     backend: str | None = None
     policy: str | None = None
     mode: str = "constrained"  # reply mode of a model: constrained, text or free
+    base_url: str | None = None  # an OpenAI-compatible server for the openai backend
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
@@ -115,6 +119,7 @@ class Study:
     description: str = ""
     calibration_dir: str | None = None  # None: <results folder>/calibration
     calibration_workload: str = "standard"
+    executor: str = "local"  # where batches run: this machine's processes, or a Ray cluster
 
     @property
     def calibrated(self) -> bool:
@@ -217,10 +222,13 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None, profile, strategies))
+            models.append((m, None, profile, strategies, None))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile", "strategies"}, where,
-                     "each model is a name or { name = ..., backend = ..., profile = ..., strategies = [...] }")
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile", "strategies", "base_url"},
+                     where, "each model is a name or { name = ..., backend = ..., profile = ..., strategies = [...], "
+                            "base_url = ... }")
+            _require(m.get("base_url") is None or m.get("backend") == "openai", where,
+                     f"model {m['name']!r}: base_url needs backend = \"openai\" (an OpenAI-compatible server)")
             mp = m.get("profile", pname)
             _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
             # a model's own strategies (a tuned model flies the prompt it was trained on)
@@ -232,17 +240,19 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                     parse(x)
                 except StrategyError as exc:
                     raise StudyError(f"{where}: model {m['name']!r}: {exc}") from None
-            models.append((m["name"], m.get("backend"), profiles[mp], own))
+            models.append((m["name"], m.get("backend"), profiles[mp], own, m.get("base_url")))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
+    executor = data.get("executor", "local")
+    _require(executor in EXECUTORS, where, f"executor {executor!r}: choose from {', '.join(EXECUTORS)}")
 
     jobs = []
     def skipped(**fields: str) -> bool:
         return any(all(fields[k] in (v if isinstance(v, list) else [v]) for k, v in rule.items()) for rule in skip)
 
-    for model, backend, model_profile, model_strategies in models:
+    for model, backend, model_profile, model_strategies, base_url in models:
         for strat in model_strategies:
             name = parse(strat).name
             for mode in modes:
@@ -251,22 +261,26 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                         continue
                     for seed in seeds:
                         jobs.append(Job(sc, seed, name, model_profile, model=model, backend=backend, mode=mode,
-                                        run=run, env=env))
+                                        base_url=base_url, run=run, env=env))
     for b in baselines:
         for sc in scenarios:
             for seed in seeds:
                 jobs.append(Job(sc, seed, "-", profile, policy=b, run=run, env=env))
     return Study(str(data.get("name", Path(where).stem)), where, jobs, profile, str(data.get("description", "")),
-                 calibration_dir=cal_dir, calibration_workload=workload)
+                 calibration_dir=cal_dir, calibration_workload=workload, executor=executor)
 
 
-def load(path: str | Path) -> Study:
-    """Read and validate a study TOML file."""
+def read(path: str | Path) -> dict[str, Any]:
+    """The parsed TOML of a study file; a missing or malformed file is a StudyError naming it."""
     p = Path(path)
     if not p.is_file():
         raise StudyError(f"{p}: no such study file; see studies/ for examples")
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise StudyError(f"{p}: not valid TOML ({exc})") from None
-    return build(data, str(p))
+
+
+def load(path: str | Path) -> Study:
+    """Read and validate a study TOML file."""
+    return build(read(path), str(path))
