@@ -207,7 +207,7 @@ def _run(args: argparse.Namespace) -> int:
                       f"{operator.backend.threads} thread(s) on this machine: calibrating once (a few minutes; "
                       f"keep the machine quiet), saved to {path}[/]", soft_wrap=True)
 
-        cost_model = for_backend(operator.backend, path=args.cost_model, on_calibrate=announce)
+        cost_model = _checked("--cost-model", for_backend, operator.backend, path=args.cost_model, on_calibrate=announce)
         con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
     from agent.loop import DEFAULT_ACTION_DURATION
