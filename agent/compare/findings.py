@@ -92,6 +92,12 @@ def mean_or_none(values: list[Any]) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
+def _peak(rows: list[dict[str, Any]]) -> str:
+    """Peak RSS over a cell's rows; "-" for a remote model (the server's memory is not ours)."""
+    known = [r["peak_mb"] for r in rows if r.get("peak_mb") is not None]
+    return f"{max(known):.0f}" if known else "-"
+
+
 def summary_section(tables: Tables) -> list[str]:
     """One row per cell over every scenario: the README's table (best / avg with its interval)."""
     cells = cells_of(tables)
@@ -124,7 +130,7 @@ def summary_section(tables: Tables) -> list[str]:
         lines.append("| " + " | ".join([label(key, show, modes)] + per + [
             f"{m['avg']:.1f} ({m['ci'][0]:.1f}-{m['ci'][1]:.1f})", f"{m['captured']}/{m['episodes']}",
             f"{p50:.0f}" if p50 >= 1 else f"{p50:.2f}", f"{m['charged']:.0f}" if m['charged'] >= 1 else f"{m['charged']:.2f}",
-            f"{max(r['peak_mb'] for r in rows):.0f}", failed]) + " |")
+            _peak(rows), failed]) + " |")
     return lines + [""]
 
 
