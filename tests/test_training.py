@@ -33,7 +33,7 @@ EVAL_N = 8
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    return write_dataset(tmp_path_factory.mktemp("toy"), scenarios=("pe1_e1_i3",), seeds=1)
+    return write_dataset(tmp_path_factory.mktemp("toy"), scenarios=("pe1_e1_i3",), seeds=2)
 
 
 @pytest.fixture(scope="module")

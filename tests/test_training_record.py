@@ -81,7 +81,7 @@ def test_scripted_keys_fly_and_are_recorded_as_the_paper_keyboard_agent(tmp_path
 
 def test_ctrl_c_keeps_every_step_flown_and_the_result(tmp_path):
     code, out = _fly(["--scenario", "pe1_e1_i3", "--out", str(tmp_path), "--seed", "1000124", "--speed", "10"],
-                     [(0.2, b"w"), (0.8, b"\x03")])
+                     [(0.5, b"w"), (2.5, b"\x03")])  # late enough for a loaded machine to be in raw mode
     assert code == 130, out
     path, records = _records(tmp_path)
     assert records[-1]["type"] == "result" and records[-1]["info"]["complete"] is False
