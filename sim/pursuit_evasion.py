@@ -115,7 +115,7 @@ from sim.evaders import E2, E3, E4
 from sim.kepler import elements_to_state, propagate
 from sim.scenarios import Scenario, lookup
 
-__all__ = ["PursuitEvasionEnv", "parse_action", "REF_FRAMES", "VEC_TYPES", "ENV_OPTIONS"]
+__all__ = ["PursuitEvasionEnv", "parse_action", "parse_actions", "REF_FRAMES", "VEC_TYPES", "ENV_OPTIONS"]
 
 REF_FRAMES = {0: "vessel body (forward, right, down)", 1: "rhcbci inertial", 2: "NTW of the pursuer's orbit"}
 VEC_TYPES = {0: "throttle in [-1, 1] per axis", 1: "thrust in newtons"}
@@ -201,6 +201,71 @@ def parse_action(action: Any) -> tuple[float, float, float, float, int, int]:
         x, y, z, d = _burn_vec(action, "action")
         return x, y, z, d, 0, 0
     raise ValueError(f"action must be {_ACTION_FORMS}; got {type(action).__name__}")
+
+
+def parse_actions(actions: Any, n: int) -> NDArray[np.float64]:
+    """Validate a batch of `n` actions into commands (n, 6), as `parse_action` does one; ValueError
+    naming the row and the field. Every batched env of every game takes its actions through here."""
+    cmd = np.zeros((n, D.NCMD))
+    if isinstance(actions, Mapping):
+        extra = [k for k in actions if k not in ("burn_vec", "ref_frame", "vec_type")]
+        if extra:
+            raise ValueError(f"actions has unknown key(s) {extra!r}; allowed keys: burn_vec, ref_frame, vec_type")
+        if "burn_vec" not in actions or "ref_frame" not in actions:
+            raise ValueError("actions must have 'burn_vec' (N x 4) and 'ref_frame' (N,), optionally 'vec_type' (N,)")
+        cmd[:, :4] = _numeric(actions["burn_vec"], (n, 4), "burn_vec")
+        cmd[:, 4] = _choices(actions["ref_frame"], "ref_frame", REF_FRAMES, n)
+        cmd[:, 5] = _choices(actions.get("vec_type", np.zeros(n)), "vec_type", VEC_TYPES, n)
+        field = "burn_vec"
+    elif isinstance(actions, np.ndarray) and actions.dtype.kind in "iuf":
+        cmd[:, :4] = _numeric(actions, (n, 4), "actions")
+        field = "actions"
+    elif isinstance(actions, (list, tuple, np.ndarray)):
+        if len(actions) != n:
+            raise ValueError(f"actions must hold one action per env ({n}), got {len(actions)}")
+        for i, a in enumerate(actions):
+            try:
+                cmd[i] = parse_action(a)
+            except ValueError as exc:
+                raise ValueError(f"actions[{i}]: {exc}") from None
+        return cmd
+    else:
+        raise ValueError(
+            f"actions must be an ({n}, 4) array of body-frame throttles and durations, a dict of "
+            f"batched 'burn_vec'/'ref_frame'/'vec_type' arrays, or a list of {n} single actions"
+        )
+    dur = cmd[:, 3]
+    bad = np.flatnonzero((dur < 0.0) | (dur > C.MAX_STEP_DURATION))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"{field}[{i}, 3] (duration_s) must be in [0, {C.MAX_STEP_DURATION:g}] seconds, got {dur[i]}")
+    return cmd
+
+
+def _numeric(value: Any, shape: tuple[int, ...], field: str) -> NDArray[np.float64]:
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{field} must be a numeric array of shape {shape}, got dtype {arr.dtype}")
+    if arr.shape != shape:
+        raise ValueError(f"{field} must have shape {shape}, got {arr.shape}")
+    arr = arr.astype(np.float64)
+    bad = np.argwhere(~np.isfinite(arr))
+    if bad.size:
+        idx = tuple(int(k) for k in bad[0])
+        raise ValueError(f"{field}{list(idx)} must be a finite real number, got {arr[idx]}")
+    return arr
+
+
+def _choices(value: Any, field: str, table: Mapping[int, str], n: int) -> NDArray[np.float64]:
+    arr = np.asarray(value)
+    if arr.shape != (n,) or arr.dtype.kind not in "iuf":
+        raise ValueError(f"{field} must be an integer array of shape ({n},) with values {_allowed(table)}")
+    a = arr.astype(np.float64)
+    ok = np.isfinite(a) & np.isin(a, list(table))
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"{field}[{i}] must be one of {_allowed(table)}; got {arr[i]!r}")
+    return a
 
 
 def _positive(name: str, value: Any, *, allow_none: bool = False, allow_zero: bool = False) -> float | None:

@@ -17,7 +17,7 @@ which is what a sweep that runs every episode to its end wants.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -32,13 +32,10 @@ from sim import constants as C
 from sim import dynamics as D
 from sim.pursuit_evasion import (
     ENV_OPTIONS,
-    REF_FRAMES,
-    VEC_TYPES,
     ScenarioConfig,
-    _allowed,
     action_space,
     observation_space,
-    parse_action,
+    parse_actions,
 )
 from sim.scenarios import Scenario
 
@@ -189,66 +186,7 @@ class PursuitEvasionVectorEnv(VectorEnv):
 
     def _parse(self, actions: Any) -> NDArray[np.float64]:
         """Validate a batch of actions into commands (N, 6); ValueError naming row and field."""
-        n = self.num_envs
-        cmd = np.zeros((n, D.NCMD))
-        if isinstance(actions, Mapping):
-            extra = [k for k in actions if k not in ("burn_vec", "ref_frame", "vec_type")]
-            if extra:
-                raise ValueError(f"actions has unknown key(s) {extra!r}; allowed keys: burn_vec, ref_frame, vec_type")
-            if "burn_vec" not in actions or "ref_frame" not in actions:
-                raise ValueError("actions must have 'burn_vec' (N x 4) and 'ref_frame' (N,), optionally 'vec_type' (N,)")
-            cmd[:, :4] = self._numeric(actions["burn_vec"], (n, 4), "burn_vec")
-            cmd[:, 4] = self._choices(actions["ref_frame"], "ref_frame", REF_FRAMES)
-            cmd[:, 5] = self._choices(actions.get("vec_type", np.zeros(n)), "vec_type", VEC_TYPES)
-            field = "burn_vec"
-        elif isinstance(actions, np.ndarray) and actions.dtype.kind in "iuf":
-            cmd[:, :4] = self._numeric(actions, (n, 4), "actions")
-            field = "actions"
-        elif isinstance(actions, (list, tuple, np.ndarray)):
-            if len(actions) != n:
-                raise ValueError(f"actions must hold one action per env ({n}), got {len(actions)}")
-            for i, a in enumerate(actions):
-                try:
-                    cmd[i] = parse_action(a)
-                except ValueError as exc:
-                    raise ValueError(f"actions[{i}]: {exc}") from None
-            return cmd
-        else:
-            raise ValueError(
-                f"actions must be an ({n}, 4) array of body-frame throttles and durations, a dict of "
-                f"batched 'burn_vec'/'ref_frame'/'vec_type' arrays, or a list of {n} single actions"
-            )
-        dur = cmd[:, 3]
-        bad = np.flatnonzero((dur < 0.0) | (dur > C.MAX_STEP_DURATION))
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"{field}[{i}, 3] (duration_s) must be in [0, {C.MAX_STEP_DURATION:g}] seconds, got {dur[i]}")
-        return cmd
-
-    @staticmethod
-    def _numeric(value: Any, shape: tuple[int, ...], field: str) -> NDArray[np.float64]:
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "iuf":
-            raise ValueError(f"{field} must be a numeric array of shape {shape}, got dtype {arr.dtype}")
-        if arr.shape != shape:
-            raise ValueError(f"{field} must have shape {shape}, got {arr.shape}")
-        arr = arr.astype(np.float64)
-        bad = np.argwhere(~np.isfinite(arr))
-        if bad.size:
-            idx = tuple(int(k) for k in bad[0])
-            raise ValueError(f"{field}{list(idx)} must be a finite real number, got {arr[idx]}")
-        return arr
-
-    def _choices(self, value: Any, field: str, table: Mapping[int, str]) -> NDArray[np.float64]:
-        arr = np.asarray(value)
-        if arr.shape != (self.num_envs,) or arr.dtype.kind not in "iuf":
-            raise ValueError(f"{field} must be an integer array of shape ({self.num_envs},) with values {_allowed(table)}")
-        a = arr.astype(np.float64)
-        ok = np.isfinite(a) & np.isin(a, list(table))
-        if not ok.all():
-            i = int(np.flatnonzero(~ok)[0])
-            raise ValueError(f"{field}[{i}] must be one of {_allowed(table)}; got {arr[i]!r}")
-        return a
+        return parse_actions(actions, self.num_envs)
 
     def _run_kernel(self, live: NDArray[np.bool_]) -> None:
         args = (self._S, self._params, self._cmd, self._buf, live, self._obs, self._info)

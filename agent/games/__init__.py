@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Game", "GAMES", "Approach", "unit", "get", "for_scenario", "for_observation", "check_strategy"]
+__all__ = ["Game", "GAMES", "Approach", "unit", "metric", "get", "for_scenario", "for_observation", "check_strategy"]
 
 GAMES = ("pe1", "lbg1", "sb1")
 _OBS_LEN = {15: "pe1", 21: "lbg1", 18: "sb1"}  # KSPDG's observation lengths differ per group
@@ -84,6 +84,11 @@ class Approach:
         """t1 when an approach lies ahead, else infinity: on a shared circular orbit the range is
         constant and the "closest approach" is now, which is no cue to intercept or brake."""
         return self.t1 if float(self.closest.distance) < self.distance - 1.0 else np.inf
+
+
+def metric(result: Any, key: str) -> float:
+    """One of an episode's KSPDG metrics, from an EpisodeResult or its stored dict (nan if absent)."""
+    return float((result.metrics if hasattr(result, "metrics") else result["metrics"]).get(key, float("nan")))
 
 
 def get(name: str | Game | None = None) -> Game:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from agent.fewshot import FewShotSchedule, load_responses
-from agent.games import Approach, Game, unit
+from agent.games import Approach, Game, metric, unit
 from agent.prompts import tight, vec
 from sim import predict
 from sim.lady_bandit_guard import OBS
@@ -197,18 +197,14 @@ def user_message(strategy: Any, f: Features, first: bool) -> str:
 
 # ---- tables -----------------------------------------------------------------------------------------
 
-def _m(result: Any, key: str) -> float:
-    return float((result.metrics if hasattr(result, "metrics") else result["metrics"]).get(key, float("nan")))
-
-
 TABLE = (
-    ("lady CA [m]", lambda r: f"{_m(r, 'closest_lady_bandit_approach'):.1f}"),
-    ("at [s]", lambda r: f"{_m(r, 'closest_lady_bandit_approach_time'):.1f}"),
-    ("guard CA [m]", lambda r: f"{_m(r, 'closest_bandit_guard_approach'):.1f}"),
-    ("score", lambda r: f"{_m(r, 'weighted_score'):,.0f}"),
-    ("end", lambda r: "lady captured" if _m(r, "is_lady_captured") else
-     ("bandit captured" if _m(r, "is_bandit_captured") else "timeout")),
-    ("fuel [kg]", lambda r: f"{_m(r, 'bandit_fuel_usage'):.1f}"),
+    ("lady CA [m]", lambda r: f"{metric(r, 'closest_lady_bandit_approach'):.1f}"),
+    ("at [s]", lambda r: f"{metric(r, 'closest_lady_bandit_approach_time'):.1f}"),
+    ("guard CA [m]", lambda r: f"{metric(r, 'closest_bandit_guard_approach'):.1f}"),
+    ("score", lambda r: f"{metric(r, 'weighted_score'):,.0f}"),
+    ("end", lambda r: "lady captured" if metric(r, "is_lady_captured") else
+     ("bandit captured" if metric(r, "is_bandit_captured") else "timeout")),
+    ("fuel [kg]", lambda r: f"{metric(r, 'bandit_fuel_usage'):.1f}"),
 )
 REPORT_COLUMNS = (
     ("lady_best", "lady CA best [m]"), ("lady_avg", "lady CA avg [m]"), ("guard_avg", "guard CA avg [m]"),
@@ -219,14 +215,14 @@ REPORT_COLUMNS = (
 
 def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     """The report's lbg1 columns over one subject's episodes (KSPDG's sampled figures)."""
-    lady = np.array([_m(r, "closest_lady_bandit_approach") for r in results])
-    guard = np.array([_m(r, "closest_bandit_guard_approach") for r in results])
+    lady = np.array([metric(r, "closest_lady_bandit_approach") for r in results])
+    guard = np.array([metric(r, "closest_bandit_guard_approach") for r in results])
     return {
         "lady_best": float(lady.min()), "lady_avg": float(lady.mean()), "guard_avg": float(guard.mean()),
-        "guard_min": float(guard.min()), "score": float(np.mean([_m(r, "weighted_score") for r in results])),
-        "lady_captures": f"{sum(bool(_m(r, 'is_lady_captured')) for r in results)}/{len(results)}",
-        "bandit_captures": f"{sum(bool(_m(r, 'is_bandit_captured')) for r in results)}/{len(results)}",
-        "fuel": float(np.mean([_m(r, "bandit_fuel_usage") for r in results])),
+        "guard_min": float(guard.min()), "score": float(np.mean([metric(r, "weighted_score") for r in results])),
+        "lady_captures": f"{sum(bool(metric(r, 'is_lady_captured')) for r in results)}/{len(results)}",
+        "bandit_captures": f"{sum(bool(metric(r, 'is_bandit_captured')) for r in results)}/{len(results)}",
+        "fuel": float(np.mean([metric(r, "bandit_fuel_usage") for r in results])),
         "best": float(lady.min()), "avg": float(lady.mean()), "std": float(lady.std(ddof=1)) if len(lady) > 1 else 0.0,
     }
 

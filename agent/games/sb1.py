@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from agent.fewshot import FewShotSchedule, load_responses
-from agent.games import Approach, Game, unit
+from agent.games import Approach, Game, metric, unit
 from agent.lambert import LambertPolicy
 from agent.prompts import tight, vec
 from sim import constants as C
@@ -189,15 +189,11 @@ def user_message(strategy: Any, f: Features, first: bool) -> str:
 
 # ---- tables -----------------------------------------------------------------------------------------
 
-def _m(result: Any, key: str) -> float:
-    return float((result.metrics if hasattr(result, "metrics") else result["metrics"]).get(key, float("nan")))
-
-
 TABLE = (
-    ("reward integral", lambda r: f"{_m(r, 'weighted_score'):.2f}"),
-    ("min reward", lambda r: f"{_m(r, 'min_reward'):.3f}"),
-    ("max reward", lambda r: f"{_m(r, 'max_reward'):.3f}"),
-    ("fuel [kg]", lambda r: f"{_m(r, 'pursuer_fuel_usage'):.1f}"),
+    ("reward integral", lambda r: f"{metric(r, 'weighted_score'):.2f}"),
+    ("min reward", lambda r: f"{metric(r, 'min_reward'):.3f}"),
+    ("max reward", lambda r: f"{metric(r, 'max_reward'):.3f}"),
+    ("fuel [kg]", lambda r: f"{metric(r, 'pursuer_fuel_usage'):.1f}"),
 )
 REPORT_COLUMNS = (
     ("score_best", "reward integral best"), ("score_avg", "reward integral avg"),
@@ -207,11 +203,11 @@ REPORT_COLUMNS = (
 
 def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     """The report's sb1 columns over one subject's episodes (the integral: higher is better)."""
-    score = np.array([_m(r, "weighted_score") for r in results])
-    short = np.array([float(r["mission_time"]) - _m(r, "weighted_score") for r in results])
+    score = np.array([metric(r, "weighted_score") for r in results])
+    short = np.array([float(r["mission_time"]) - metric(r, "weighted_score") for r in results])
     return {"score_best": float(score.max()), "score_avg": float(score.mean()),
-            "min_reward": float(np.mean([_m(r, "min_reward") for r in results])),
-            "fuel": float(np.mean([_m(r, "pursuer_fuel_usage") for r in results])),
+            "min_reward": float(np.mean([metric(r, "min_reward") for r in results])),
+            "fuel": float(np.mean([metric(r, "pursuer_fuel_usage") for r in results])),
             "best": float(short.min()), "avg": float(short.mean()), "std": float(short.std(ddof=1)) if len(short) > 1 else 0.0}
 
 
