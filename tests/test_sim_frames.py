@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import sim
@@ -51,6 +51,7 @@ def test_the_old_south_down_frame_is_127_degrees_away():
 
 
 @settings(max_examples=60, deadline=None)
+@example(g=180.0, dx=0.0, dy=1.0, dz=1.0)  # CI's failure: the arctan2 seam
 @given(g=st.floats(-179.9, 180.0), dx=st.floats(-3000, 3000), dy=st.floats(-3000, 3000), dz=st.floats(-3000, 3000))
 def test_roll_angle_reads_back_the_roll_for_any_line_of_sight(g, dx, dy, dz):
     target = RP + np.array([dx, dy, dz])
@@ -58,7 +59,10 @@ def test_roll_angle_reads_back_the_roll_for_any_line_of_sight(g, dx, dy, dz):
         return
     ax = body_axes(RP, VP, target, g)
     _check_triad(ax)
-    assert roll_angle(ax, RP) == pytest.approx(g, abs=1e-7)
+    got = roll_angle(ax, RP)
+    assert -180.0 < got <= 180.0
+    # compared round the circle: a roll of 180 may read back as -179.99999999994 (the seam of arctan2)
+    assert (got - g + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=1e-7)
     R, N = roll_reference(RP, target - RP)
     np.testing.assert_allclose(np.cross(N, R), ax[0], atol=1e-12)  # N = R x forward
 
