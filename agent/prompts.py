@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.features import Features
+from sim import frames
 
 GENERAL_SYSTEM = (
     "You operate as an autonomous agent controlling a pursuit spacecraft in Kerbal Space Program. "
@@ -122,6 +123,23 @@ def compact_observation(f: Features) -> str:
     return (
         f"t {f.time:.0f}; d {f.relative.distance:.0f}; u {tight(f.u, 2)}; v {tight(f.v_rel_paper, 1)}; "
         f"closest in {f.t1:.0f}s: d1 {float(f.closest.distance):.0f}, u1 {tight(f.u1, 2)}"
+    )
+
+
+def vessel_observation(f: Features) -> str:
+    """The compact facts in the vessel frame the discrete actions push along (forward, right, down).
+
+    The nose points at the evader, so the direction to it is always (1,0,0) and is left out; what
+    remains is the relative velocity (yours minus the evader's) and the closest approach's direction,
+    both in the body axes, where "the evader drifts left" is a sign a small model can read off
+    (measured: a classifier predicts the expert's keys per axis 71-79% right from these, 46-77% from
+    the inertial ones; the majority key is 44-59%).
+    """
+    vb = frames.to_body(f.v_rel_paper, f.body_axes)
+    u1b = frames.to_body(f.u1, f.body_axes)
+    return (
+        f"t {f.time:.0f}; d {f.relative.distance:.0f}; v {tight(vb, 1)}; "
+        f"closest in {f.t1:.0f}s: d1 {float(f.closest.distance):.0f}, u1 {tight(u1b, 2)}"
     )
 
 

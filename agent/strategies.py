@@ -4,7 +4,8 @@ A `Strategy` says which system prompt, which observation text, which action form
 the manual few-shot replies are used; the operator does the rest. `tuned` is the prompt a
 fine-tuned model is trained on and flown with (`training/dataset.py` renders it with these very
 functions): a short system prompt, the compact observation, no few-shot turns and no history;
-`tuned+discrete` replies with the paper's vessel-frame `perform_action`. Parsing a spec checks the
+`tuned+discrete` replies with the paper's vessel-frame `perform_action` and reads the observation in
+that vessel frame (`prompts.vessel_observation`). Parsing a spec checks the
 combination once, so a typo fails before a model is loaded.
 """
 from __future__ import annotations
@@ -83,6 +84,8 @@ class Strategy:
             return prompts.cot_message(features, with_example=first)
         if self.style == "verbose":
             return prompts.verbose_observation(features)
+        if self.style == "tuned" and self.action_name == "perform_action":
+            return prompts.vessel_observation(features)  # the frame its keys push along
         if self.style in ("compact", "tuned"):
             return prompts.compact_observation(features)
         text = prompts.raw_observation(features)

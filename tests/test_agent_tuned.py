@@ -2,6 +2,7 @@
 import re
 import time
 
+import numpy as np
 import pytest
 
 import sim
@@ -10,6 +11,7 @@ from agent.features import observe
 from agent.operator import BODY, INERTIAL
 from agent.strategies import StrategyError, parse
 from backends import Decision
+from sim import frames
 
 
 class CannedReplies:
@@ -44,6 +46,27 @@ def test_tuned_prompt_is_short_and_carries_the_compact_facts():
     d = parse("tuned+discrete")
     assert d.action_name == "perform_action" and "perform_action" in d.system_prompt()
     assert d.name == "tuned+discrete" and parse(d.name) == d
+
+
+def _numbers(text):
+    return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", text)]
+
+
+@pytest.mark.parametrize("scenario", ["pe1_e1_i1", "pe1_e3_i3", "pe1_e4_i4"])
+def test_tuned_discrete_reads_the_observation_in_the_vessel_frame_its_keys_push_along(scenario):
+    env = sim.make(scenario)
+    obs, _ = env.reset(seed=3)
+    f = observe(obs, roll_deg=env.roll_deg)
+    text = parse("tuned+discrete").user_message(f, first=True)
+    assert text == prompts.vessel_observation(f) and " u (" not in text  # the nose is on the evader: u is (1,0,0)
+    t, d, vf, vr, vd, t1, d1, uf, ur, ud = _numbers(re.sub(r"\b[a-z]1\b", "", text))  # labels d1, u1 out
+    assert (t, d) == (0.0, round(f.relative.distance)) and d1 == round(float(f.closest.distance))
+    # the body components rotate back to the inertial relative velocity and closest-approach direction
+    axes = f.body_axes
+    np.testing.assert_allclose(frames.from_body([vf, vr, vd], axes), f.v_rel_paper, atol=0.09)
+    np.testing.assert_allclose(frames.from_body([uf, ur, ud], axes), f.u1, atol=0.009)
+    # forward is the closing speed along the line of sight
+    assert vf == pytest.approx(float(np.dot(f.v_rel_paper, f.u)), abs=0.051)
 
 
 @pytest.mark.parametrize("spec", ["tuned+fewshot", "tuned+reasoning"])

@@ -24,6 +24,14 @@ def demos(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def discrete_demos(tmp_path_factory):
+    """The same four starts flown by the expert choosing the paper's vessel-frame keys."""
+    out = tmp_path_factory.mktemp("discrete_demos")
+    assert main(["demos", "--episodes", "4", "--out", str(out), "--action-format", "perform_action", "--quiet"]) == 0
+    return out
+
+
 def test_starts_are_drawn_around_every_case_and_never_reproduce_an_evaluation_case():
     starts = [draw_start(i, TRAINING_SEED_BASE + i) for i in range(64)]
     assert {s.scenario for s in starts[:16]} == set(sim.SCENARIOS)  # every rule meets every base case
@@ -82,7 +90,9 @@ class DatasetReplies:
 
 
 @pytest.mark.parametrize("format_name,strategy", [("apply_throttle", "tuned"), ("perform_action", "tuned+discrete")])
-def test_dataset_round_trip_is_what_the_tuned_operator_sends_and_flies(demos, tmp_path, format_name, strategy):
+def test_dataset_round_trip_is_what_the_tuned_operator_sends_and_flies(demos, discrete_demos, tmp_path,
+                                                                       format_name, strategy):
+    demos = demos if format_name == "apply_throttle" else discrete_demos  # each format from its own expert
     out = tmp_path / "data"
     assert main(["dataset", "build", str(demos), "--out", str(out), "--format", format_name,
                  "--validation", "0.25"]) == 0
@@ -95,12 +105,15 @@ def test_dataset_round_trip_is_what_the_tuned_operator_sends_and_flies(demos, tm
     backend = DatasetReplies(rows)
     op = LLMOperator(backend, strategy)
     for path in sorted((demos / "episodes").glob("*.jsonl")):
-        decisions = [r for r in tr.read(path) if r["type"] == "decision"]
+        records = list(tr.read(path))
+        decisions = [r for r in records if r["type"] == "decision"]
         op.reset()
+        op.roll_deg = records[0]["roll_deg"]  # as the control loop sets it from the env (vessel-frame prompts)
         for r in decisions:
             mine = op.decide(np.array(r["observation"]))
-            if format_name == "apply_throttle":  # a perfect student flies the expert's command exactly
-                assert list(mine.command.throttle) == r["command"]["throttle"]
+            # a perfect student flies the expert's command exactly, in the expert's frame
+            assert r["command"]["ref_frame"] == mine.command.ref_frame == (1 if format_name == "apply_throttle" else 0)
+            assert list(mine.command.throttle) == r["command"]["throttle"]
     sent = {m[1]["content"]: m for m in backend.seen}
     for row in rows:  # every example is the prompt the operator renders for that observation
         assert sent[row["messages"][1]["content"]] == row["messages"][:2]
