@@ -119,6 +119,18 @@ def test_dataset_round_trip_is_what_the_tuned_operator_sends_and_flies(demos, di
         assert sent[row["messages"][1]["content"]] == row["messages"][:2]
 
 
+def test_dataset_speaks_the_recordings_format_unless_told(demos, discrete_demos, tmp_path):
+    for source, expected in ((demos, "apply_throttle"), (discrete_demos, "perform_action")):
+        out = tmp_path / expected
+        assert main(["dataset", "build", str(source), "--out", str(out)]) == 0
+        assert json.loads((out / "manifest.json").read_text())["action_format"] == expected
+        reply = json.loads((out / "train.jsonl").read_text().splitlines()[0])["messages"][2]["content"]
+        assert ('"ft": ' in reply) == (expected == "perform_action")
+    both = tmp_path / "both"  # keys convert to throttles exactly, throttles to keys only by a threshold
+    assert main(["dataset", "build", str(demos), str(discrete_demos), "--out", str(both)]) == 0
+    assert json.loads((both / "manifest.json").read_text())["action_format"] == "apply_throttle"
+
+
 def _write(path, header, actions):
     """A transcript with the given header and one decision per action (for the builder's rules)."""
     obs, _ = sim.make("pe1_e1_i3").reset(seed=0)

@@ -50,8 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     b = dsub.add_parser("build", help="transcripts (demos, recordings, DAgger) -> train/validation JSONL + manifest")
     b.add_argument("sources", nargs="+", help="transcript files or folders (searched recursively)")
     b.add_argument("--out", required=True, help="folder for train.jsonl, validation.jsonl, manifest.json")
-    b.add_argument("--format", dest="format_name", choices=["apply_throttle", "perform_action"], default="apply_throttle",
-                   help="reply format: the tuned strategy's (default) or tuned+discrete's")
+    b.add_argument("--format", dest="format_name", choices=["apply_throttle", "perform_action"],
+                   help="reply format: the tuned strategy's throttles or tuned+discrete's keys "
+                        "(default: what the recordings hold; keys only -> perform_action)")
     b.add_argument("--validation", type=float, default=0.1, help="fraction of episodes held out (default %(default)s)")
     b.add_argument("--seed", type=int, default=0, help="seed of the episode split")
     b.set_defaults(func=_dataset)

@@ -163,9 +163,32 @@ def _version() -> str | None:
         return None
 
 
-def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str = "apply_throttle",
+def recorded_format(paths: Iterable[Path]) -> str:
+    """The reply format the recordings themselves speak: perform_action when every labelled decision
+    is keys (a discrete expert, a person at the keyboard), else apply_throttle. Keys convert to
+    throttles exactly; throttles to keys only by thresholding, so a mix becomes throttles."""
+    from agent import transcript as tr
+
+    keys = throttles = 0
+    for path in paths:
+        for r in tr.read(path):
+            if r.get("type") != "decision":
+                continue
+            action = r.get("label") or (r.get("action") if r.get("source") in ("policy", "human") else None)
+            if isinstance(action, dict):
+                keys += "ft" in action
+                throttles += "throttle" in action
+    return "perform_action" if keys and not throttles else "apply_throttle"
+
+
+def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str | None = None,
           validation: float = 0.1, seed: int = 0) -> dict[str, Any]:
-    """Write `out/train.jsonl`, `out/validation.jsonl` and `out/manifest.json`; returns the manifest."""
+    """Write `out/train.jsonl`, `out/validation.jsonl` and `out/manifest.json`; returns the manifest.
+
+    `format_name` None: the format the recordings speak (`recorded_format`)."""
+    sources = list(sources)
+    if format_name is None:
+        format_name = recorded_format(transcripts(sources))
     if format_name not in FORMATS:
         raise DatasetError(f"unknown format {format_name!r}; choose from {', '.join(FORMATS)}")
     if not 0.0 <= validation < 1.0:
@@ -173,7 +196,6 @@ def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str = 
     out = Path(out)
     if (out / "train.jsonl").exists():
         raise DatasetError(f"{out} already holds a dataset; choose another --out or delete it first")
-    sources = list(sources)
     episodes = []
     for path in transcripts(sources):
         header, examples = episode_examples(path, format_name)
