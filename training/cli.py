@@ -23,10 +23,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument("--out", required=True, help="folder: episodes/*.jsonl transcripts, demos.jsonl index (resumable)")
     d.add_argument("--seed", type=int, default=TRAINING_SEED_BASE,
                    help=f"seed of the first episode (>= {TRAINING_SEED_BASE}; lower seeds are evaluation seeds)")
-    d.add_argument("--action-format", choices=["apply_throttle", "perform_action"], default="apply_throttle",
-                   help="the expert's actions: inertial throttles, or the paper's discrete vessel-frame keys")
+    d.add_argument("--action-format", choices=["apply_throttle", "perform_action"],
+                   help="the expert's actions: inertial throttles (default), or the paper's discrete vessel-frame "
+                        "keys (the default with a --student that replies with keys)")
     d.add_argument("--student", help="DAgger: a model (models.toml name or GGUF) flies, the expert labels its states")
-    d.add_argument("--strategy", default="tuned", help="the student's strategy (default %(default)s)")
+    d.add_argument("--strategy", help="the student's strategy (default: what its models.toml entry was trained on, else tuned)")
     d.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="the student's engine")
     d.add_argument("--threads", type=int, help="CPU threads for the student")
     d.add_argument("--latency", help="measured | FIXED_MS | none (default: a fixed latency drawn per episode, "
@@ -70,15 +71,17 @@ def _demos(args: argparse.Namespace) -> int:
     latency = args.latency or ("measured" if args.student else None)
     if latency is not None:
         parse_latency(latency)
-    options: dict[str, Any] = {"discrete": True} if args.action_format == "perform_action" else {}
-    if args.policy != "mpc" and options:
-        raise ValueError(f"--action-format perform_action needs the mpc expert, not {args.policy}")
     timeout = args.timeout or 240.0
-    expert = build_operator(policy=args.policy, policy_options=options, episode_timeout=timeout)
     student = None
     if args.student:
-        student = build_operator(model=args.student, backend=args.backend, strategy=args.strategy, threads=args.threads,
+        strategy = args.strategy or _trained_strategy(args.student)
+        student = build_operator(model=args.student, backend=args.backend, strategy=strategy, threads=args.threads,
                                  episode_timeout=timeout)
+    action_format = args.action_format or (student.strategy.action_name if student is not None else "apply_throttle")
+    options: dict[str, Any] = {"discrete": True} if action_format == "perform_action" else {}
+    if args.policy != "mpc" and options:
+        raise ValueError(f"--action-format perform_action needs the mpc expert, not {args.policy}")
+    expert = build_operator(policy=args.policy, policy_options=options, episode_timeout=timeout)
     started = time.perf_counter()
 
     def progress(row: dict[str, Any]) -> None:
@@ -94,6 +97,14 @@ def _demos(args: argparse.Namespace) -> int:
     print(json.dumps(summary), file=sys.stderr if args.quiet else sys.stdout)
     print(f"transcripts in {Path(args.out) / 'episodes'}; next: agent dataset build {args.out} --out DATA")
     return 0
+
+
+def _trained_strategy(model: str) -> str:
+    """A student's strategy: the one its models.toml entry was tuned for, else `tuned`."""
+    import backends
+
+    entry = backends.load_registry().get(model)
+    return (getattr(entry, "strategy", None) if entry else None) or "tuned"
 
 
 def _dataset(args: argparse.Namespace) -> int:

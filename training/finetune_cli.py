@@ -47,7 +47,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--outtype", choices=["f32", "f16", "bf16", "q8_0"], default="q8_0",
                     help="adapter tensor type (default %(default)s: the smallest; same held-out loss as f16 here)")
     ex.add_argument("--name", help="models.toml entry name for the tuned model (default: the file's stem)")
-    ex.add_argument("--strategy", default="tuned", help="the strategy it was trained for (default %(default)s)")
+    ex.add_argument("--strategy", help="the strategy it was trained for (default: tuned+discrete when its data "
+                                       "replied with perform_action, else tuned)")
     ex.add_argument("--description", default="", help="one line for `agent models list`")
     ex.add_argument("--hf-adapter", help="also copy the peft adapter here (float16) for the hf backend")
     ex.add_argument("--register", action="store_true", help="append the entry to the models.toml in force")
@@ -99,6 +100,15 @@ def _relative_to(path: Path, folder: Path) -> str:
         return str(path.resolve())
 
 
+def _trained_for(run: Path) -> str:
+    """The strategy whose prompt a run's data was rendered with (its config names the action format)."""
+    try:
+        fmt = json.loads((run / "config.json").read_text()).get("action_format")
+    except (OSError, ValueError):
+        fmt = None
+    return "tuned+discrete" if fmt == "perform_action" else "tuned"
+
+
 def _export(args: argparse.Namespace) -> int:
     from training.export import ExportError, export_adapter, fetch_converter, models_toml_block
 
@@ -120,8 +130,9 @@ def _export(args: argparse.Namespace) -> int:
         _copy_peft(Path(args.run) / "adapter", Path(args.hf_adapter))
         hf_rel = _relative_to(Path(args.hf_adapter), toml.parent)
     name = args.name or out.stem
+    strategy = args.strategy or _trained_for(Path(args.run))
     block = models_toml_block(name, info, adapter_rel=_relative_to(out, toml.parent), hf_adapter_rel=hf_rel,
-                              strategy=args.strategy, description=args.description)
+                              strategy=strategy, description=args.description)
     print(f"wrote {out} ({info['size'] / 1e6:.1f} MB, {info['outtype']}, sha256 {info['sha256']})")
     if args.register:
         if name in backends.load_registry():
