@@ -169,6 +169,18 @@ def test_hf_backend_flies_the_peft_adapter(run, tmp_path, monkeypatch, data):
     assert d.ok, d.error
 
 
+def test_a_new_run_goes_on_from_a_trained_adapter(run, data, tmp_path):
+    """A DAgger round starts from the last round's adapter: its held-out loss before training is the
+    last round's after, not the base's."""
+    out, s, _ = run
+    again = finetune(FinetuneConfig(base=BASE, data=str(data), out=str(tmp_path / "round2"), max_steps=1, batch_size=4,
+                                    learning_rate=1e-3, eval_steps=100, save_steps=100, logging_steps=1,
+                                    max_eval_examples=EVAL_N, from_adapter=str(out / "adapter")))
+    assert again["eval_loss_before"] == pytest.approx(s["eval_loss"], abs=1e-3)
+    assert again["eval_loss_before"] < 0.7 * s["eval_loss_before"]
+    assert again["trainable_parameters"] == s["trainable_parameters"]
+
+
 def test_resume_goes_on_from_the_last_checkpoint(run, data):
     out, s, _ = run
     with pytest.raises(FinetuneError, match="already holds checkpoints; add --resume"):
@@ -185,6 +197,8 @@ def test_bad_inputs_name_the_fix(tmp_path, data):
         finetune(FinetuneConfig(base="mistral", data=str(data), out=str(tmp_path / "a")))
     with pytest.raises(FinetuneError, match="no .*train.jsonl; a dataset folder holds"):
         finetune(FinetuneConfig(base=BASE, data=str(tmp_path), out=str(tmp_path / "b")))
+    with pytest.raises(FinetuneError, match="no adapter_config.json there; give a peft adapter folder"):
+        finetune(FinetuneConfig(base=BASE, data=str(data), out=str(tmp_path / "d"), from_adapter=str(tmp_path)))
     bad = tmp_path / "bad"
     bad.mkdir()
     for split in ("train", "validation"):

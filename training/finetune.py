@@ -65,6 +65,7 @@ class FinetuneConfig:
     max_train_examples: int | None = None
     max_eval_examples: int | None = None
     resume: bool = False
+    from_adapter: str | None = None  # a peft adapter folder to go on from (a DAgger round), LoRA only
     extra: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
@@ -77,6 +78,12 @@ class FinetuneConfig:
                 raise FinetuneError(f"{name} {getattr(self, name)}: give a positive integer")
         if self.precision == "bf16-base" and self.method == "full":
             raise FinetuneError("precision bf16-base keeps the frozen base in bfloat16: LoRA only; use bf16 for full weights")
+        if self.from_adapter is not None:
+            if self.method != "lora":
+                raise FinetuneError("--from-adapter starts a LoRA run from an adapter: use --method lora")
+            if not (Path(self.from_adapter) / "adapter_config.json").is_file():
+                raise FinetuneError(f"--from-adapter {self.from_adapter}: no adapter_config.json there; give a peft "
+                                    "adapter folder, e.g. runs/ft/adapter")
         if self.epochs <= 0 and self.max_steps <= 0:
             raise FinetuneError("give a positive --epochs or --max-steps")
 
@@ -240,8 +247,10 @@ def load_model(gguf: Path, precision: str = "fp32") -> Any:
 def _prepare(model: Any, cfg: FinetuneConfig) -> Any:
     if cfg.method == "full":
         return model
-    from peft import LoraConfig, get_peft_model
+    from peft import LoraConfig, PeftModel, get_peft_model
 
+    if cfg.from_adapter:  # its own rank and targets; trained on from where it stopped
+        return PeftModel.from_pretrained(model, cfg.from_adapter, is_trainable=True)
     lora = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha or 2 * cfg.lora_rank, lora_dropout=cfg.lora_dropout,
                       target_modules="all-linear", task_type="CAUSAL_LM")
     return get_peft_model(model, lora)

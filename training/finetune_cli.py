@@ -37,6 +37,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     ft.add_argument("--max-train-examples", type=int, help="use only the first N training examples")
     ft.add_argument("--max-eval-examples", type=int, help="use only the first N held-out examples")
     ft.add_argument("--resume", action="store_true", help="go on from the last checkpoint in OUT/checkpoints")
+    ft.add_argument("--from-adapter", help="start LoRA from this peft adapter folder (e.g. the last DAgger round's "
+                                           "RUN/adapter) instead of zero")
     ft.set_defaults(func=_finetune)
 
     ex = subparsers.add_parser("export", help="convert a fine-tune to a GGUF LoRA adapter (llama.cpp's converter)",
@@ -71,7 +73,8 @@ def _finetune(args: argparse.Namespace) -> int:
         batch_size=args.batch_size, grad_accum=args.grad_accum, max_length=args.max_length, precision=args.precision,
         threads=args.threads, seed=args.seed, eval_steps=args.eval_steps, save_steps=args.save_steps,
         logging_steps=args.logging_steps, max_train_examples=args.max_train_examples,
-        max_eval_examples=args.max_eval_examples, resume=args.resume)
+        max_eval_examples=args.max_eval_examples, resume=args.resume,
+        from_adapter=args.from_adapter)
     try:
         s = finetune(cfg)
     except FinetuneError as exc:
