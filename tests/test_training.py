@@ -72,6 +72,8 @@ def test_a_few_steps_lower_the_training_and_held_out_loss(run):
     assert s["steps"] == 4 and s["train_examples"] > 30 and s["eval_examples"] == EVAL_N
     assert s["last_logged_loss"] < 0.7 * s["first_logged_loss"]
     assert s["eval_loss"] < 0.7 * s["eval_loss_before"]
+    assert 0.0 <= s["eval_reply_exact_before"] <= 1.0 and 0.0 <= s["eval_reply_exact"] <= 1.0  # what greedy would fly
+    assert s["eval_token_accuracy"] > 0.5  # the grammar's forced tokens alone are most of a reply
     assert s["tokens_per_s"] > 0 and s["trainable_parameters"] == 4_884_480  # r=16 on all 7 linear layers x 30
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["checkpoint-2", "checkpoint-4"]
     assert json.loads((out / "summary.json").read_text())["eval_loss"] == s["eval_loss"]

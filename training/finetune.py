@@ -22,6 +22,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from backends import BackendError
 
 __all__ = ["FinetuneConfig", "finetune", "Encoder", "resolve_base", "read_split", "dataset_format", "FinetuneError"]
@@ -211,6 +213,25 @@ class PadCollator:
         return {"input_ids": torch.tensor(ids), "labels": torch.tensor(labels), "attention_mask": torch.tensor(mask)}
 
 
+def argmax_logits(logits: Any, labels: Any) -> Any:
+    """Keep only each position's greedy token for the metrics (the logits themselves are vocab-wide)."""
+    return logits.argmax(dim=-1)
+
+
+def reply_metrics(eval_pred: Any) -> dict[str, float]:
+    """Held-out replies the model reproduces exactly when it decodes greedily (every reply token its
+    top choice given the ones before), and the share of reply tokens it gets right. The loss says
+    how sure it is; this says what it would fly."""
+    preds, labels = np.asarray(eval_pred.predictions), np.asarray(eval_pred.label_ids)
+    target = labels[:, 1:]
+    guess = preds[:, :-1][:, : target.shape[1]]
+    mask = target != -100
+    right = (guess == target) | ~mask
+    rows = mask.any(axis=1)
+    return {"reply_exact": float(right.all(axis=1)[rows].mean()) if rows.any() else float("nan"),
+            "token_accuracy": float((guess == target)[mask].mean()) if mask.any() else float("nan")}
+
+
 # --- the run --------------------------------------------------------------------------------------
 
 def load_model(gguf: Path, precision: str = "fp32") -> Any:
@@ -318,17 +339,20 @@ def finetune(cfg: FinetuneConfig, *, console: Any = None) -> dict[str, Any]:
         save_strategy="steps", save_steps=cfg.save_steps or eval_steps, save_total_limit=2,
         logging_steps=cfg.logging_steps, logging_first_step=True, report_to="none", disable_tqdm=True,
         include_num_input_tokens_seen="non_padding", dataloader_num_workers=0, remove_unused_columns=False,
-        prediction_loss_only=True)
+        prediction_loss_only=False)
     progress = RichProgress(console=console, description=f"{base_name} {cfg.method}")
     trainer = Trainer(model=model, args=args, train_dataset=train_set, eval_dataset=eval_set,
-                      data_collator=PadCollator(pad), callbacks=[progress])
+                      data_collator=PadCollator(pad), callbacks=[progress],
+                      compute_metrics=reply_metrics, preprocess_logits_for_metrics=argmax_logits)
     trainer.remove_callback(PrinterCallback)
 
     start = time.perf_counter()
-    initial_eval = None if cfg.resume else trainer.evaluate()["eval_loss"]
+    before = None if cfg.resume else trainer.evaluate()
+    initial_eval = None if before is None else before["eval_loss"]
     result = trainer.train(resume_from_checkpoint=True if cfg.resume else None)
     train_s = time.perf_counter() - start
-    final_eval = trainer.evaluate()["eval_loss"]
+    after = trainer.evaluate()
+    final_eval = after["eval_loss"]
 
     if cfg.method == "lora":
         model.save_pretrained(out / "adapter")
@@ -344,6 +368,8 @@ def finetune(cfg: FinetuneConfig, *, console: Any = None) -> dict[str, Any]:
         "dropped_over_max_length": {"train": dropped_train, "validation": dropped_eval},
         "trainable_parameters": trainable, "steps": trainer.state.global_step, "epochs": trainer.state.epoch,
         "train_loss": result.training_loss, "eval_loss_before": initial_eval, "eval_loss": final_eval,
+        "eval_reply_exact_before": None if before is None else before.get("eval_reply_exact"),
+        "eval_reply_exact": after.get("eval_reply_exact"), "eval_token_accuracy": after.get("eval_token_accuracy"),
         "first_logged_loss": next((h["loss"] for h in history if "loss" in h), None),
         "last_logged_loss": next((h["loss"] for h in reversed(history) if "loss" in h), None),
         "tokens_seen": trainer.state.num_input_tokens_seen, "wall_s": train_s,

@@ -28,6 +28,7 @@ class RichProgress(TrainerCallback):
         self.task: Any = None
         self.loss: float | None = None
         self.eval_loss: float | None = None
+        self.eval_exact: float | None = None  # held-out replies reproduced exactly (greedy)
         self.tokens_per_s: float | None = None
         self._t0 = 0.0
         self._tokens0 = 0
@@ -38,6 +39,7 @@ class RichProgress(TrainerCallback):
     def _fields(self) -> dict[str, str]:
         return {"loss": "-" if self.loss is None else f"{self.loss:.4f}",
                 "eval": "-" if self.eval_loss is None else f"{self.eval_loss:.4f}",
+                "exact": "-" if self.eval_exact is None else f"{100 * self.eval_exact:.0f}%",
                 "tps": "-" if self.tokens_per_s is None else f"{self.tokens_per_s:.0f}"}
 
     def on_train_begin(self, args, state, control, **kwargs):
@@ -45,7 +47,8 @@ class RichProgress(TrainerCallback):
         if self.console.is_terminal:
             self.progress = Progress(
                 TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("loss {task.fields[loss]}  eval {task.fields[eval]}  {task.fields[tps]} tok/s"),
+                TextColumn("loss {task.fields[loss]}  eval {task.fields[eval]} (exact {task.fields[exact]})  "
+                           "{task.fields[tps]} tok/s"),
                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=self.console)
             self.progress.start()
             self.task = self.progress.add_task(self.description, total=state.max_steps, completed=state.global_step,
@@ -67,16 +70,19 @@ class RichProgress(TrainerCallback):
             self.loss = float(logs["loss"])
         if "eval_loss" in logs:
             self.eval_loss = float(logs["eval_loss"])
+        if "eval_reply_exact" in logs:
+            self.eval_exact = float(logs["eval_reply_exact"])
         if self.progress is not None:
             self.progress.update(self.task, **self._fields())
         elif not self._t0 and "eval_loss" in logs:
-            self.console.print(f"held-out loss before training {self.eval_loss:.4f}", highlight=False)
+            self.console.print(f"held-out loss before training {self.eval_loss:.4f}, replies exact {self._fields()['exact']}",
+                               highlight=False)
         elif "loss" in logs or "eval_loss" in logs:
             f = self._fields()
             elapsed = time.perf_counter() - self._t0
             done = max(state.global_step - self._step0, 1)
             eta = (state.max_steps - state.global_step) * elapsed / done
-            self.console.print(f"step {state.global_step}/{state.max_steps}  loss {f['loss']}  eval {f['eval']}  "
+            self.console.print(f"step {state.global_step}/{state.max_steps}  loss {f['loss']}  eval {f['eval']} (exact {f['exact']})  "
                                f"{f['tps']} tok/s  elapsed {elapsed:.0f} s  ETA {eta:.0f} s", highlight=False)
 
     def on_train_end(self, args, state, control, **kwargs):
