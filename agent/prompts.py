@@ -126,20 +126,36 @@ def compact_observation(f: Features) -> str:
     )
 
 
+_AXIS_WORDS = (("forward", "backward"), ("right", "left"), ("down", "up"))  # perform_action's own words
+
+
+def worded(v: np.ndarray, digits: int) -> str:
+    """A body-frame vector as magnitudes and the action words of its signs: `6.2 right, 7.5 up`.
+
+    A key is then a word to copy from the observation rather than the sign of the k-th number in a
+    tuple, which is what a small model finds hard to learn (it attends by content, not by position)."""
+    parts = []
+    for x, (plus, minus) in zip(v, _AXIS_WORDS):
+        r = round(float(x), digits) + 0.0
+        parts.append(f"{abs(r):g} {plus if r >= 0 else minus}")
+    return ", ".join(parts)
+
+
 def vessel_observation(f: Features) -> str:
     """The compact facts in the vessel frame the discrete actions push along (forward, right, down).
 
-    The nose points at the evader, so the direction to it is always (1,0,0) and is left out; what
-    remains is the relative velocity (yours minus the evader's) and the closest approach's direction,
-    both in the body axes, where "the evader drifts left" is a sign a small model can read off
-    (measured: a classifier predicts the expert's keys per axis 71-79% right from these, 46-77% from
-    the inertial ones; the majority key is 44-59%).
+    The nose points at the evader, so the direction to it is always forward and is left out; what
+    remains is your velocity relative to the evader and the direction to the evader at the predicted
+    closest approach, each axis named by the key that pushes along it (`worded`). From these
+    numbers a small classifier predicts the mpc expert's held-out keys 78-81% right per axis (the
+    majority key 49-54%; 46-77% from the inertial observation) and, flown in the model's place,
+    captures on PE1 E1, E2 and E4 I3 and passes E3 at 60 m (`scripts/probe_imitation.py`).
     """
     vb = frames.to_body(f.v_rel_paper, f.body_axes)
     u1b = frames.to_body(f.u1, f.body_axes)
     return (
-        f"t {f.time:.0f}; d {f.relative.distance:.0f}; v {tight(vb, 1)}; "
-        f"closest in {f.t1:.0f}s: d1 {float(f.closest.distance):.0f}, u1 {tight(u1b, 2)}"
+        f"t {f.time:.0f}; d {f.relative.distance:.0f}; you move {worded(vb, 1)}; "
+        f"closest in {f.t1:.0f}s: d1 {float(f.closest.distance):.0f}, evader {worded(u1b, 2)}"
     )
 
 

@@ -48,25 +48,35 @@ def test_tuned_prompt_is_short_and_carries_the_compact_facts():
     assert d.name == "tuned+discrete" and parse(d.name) == d
 
 
-def _numbers(text):
-    return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", text)]
+SIGN = {"forward": 1, "backward": -1, "right": 1, "left": -1, "down": 1, "up": -1}
+
+
+def _worded(text):
+    """`6.2 right, 7.5 up` -> the signed body-frame components, in forward, right, down order."""
+    pairs = re.findall(r"(\d+(?:\.\d+)?) (forward|backward|right|left|down|up)", text)
+    assert len(pairs) == 3
+    assert [w in axis for (_, w), axis in zip(pairs, (("forward", "backward"), ("right", "left"), ("down", "up")))] == [True] * 3
+    return np.array([SIGN[w] * float(x) for x, w in pairs])
 
 
 @pytest.mark.parametrize("scenario", ["pe1_e1_i1", "pe1_e3_i3", "pe1_e4_i4"])
 def test_tuned_discrete_reads_the_observation_in_the_vessel_frame_its_keys_push_along(scenario):
     env = sim.make(scenario)
     obs, _ = env.reset(seed=3)
+    env.step(np.array([1.0, 0.4, -0.7, 1.0]))  # some lateral drift
+    obs, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
     f = observe(obs, roll_deg=env.roll_deg)
     text = parse("tuned+discrete").user_message(f, first=True)
-    assert text == prompts.vessel_observation(f) and " u (" not in text  # the nose is on the evader: u is (1,0,0)
-    t, d, vf, vr, vd, t1, d1, uf, ur, ud = _numbers(re.sub(r"\b[a-z]1\b", "", text))  # labels d1, u1 out
-    assert (t, d) == (0.0, round(f.relative.distance)) and d1 == round(float(f.closest.distance))
-    # the body components rotate back to the inertial relative velocity and closest-approach direction
+    assert text == prompts.vessel_observation(f)
+    m = re.fullmatch(r"t (\d+); d (\d+); you move (.*); closest in (\d+)s: d1 (\d+), evader (.*)", text)
+    assert m, text
+    assert int(m[2]) == round(f.relative.distance) and int(m[5]) == round(float(f.closest.distance))
+    move, toward = _worded(m[3]), _worded(m[6])
+    # each axis is named by the key that pushes along it; rotated back, they are the inertial vectors
     axes = f.body_axes
-    np.testing.assert_allclose(frames.from_body([vf, vr, vd], axes), f.v_rel_paper, atol=0.09)
-    np.testing.assert_allclose(frames.from_body([uf, ur, ud], axes), f.u1, atol=0.009)
-    # forward is the closing speed along the line of sight
-    assert vf == pytest.approx(float(np.dot(f.v_rel_paper, f.u)), abs=0.051)
+    np.testing.assert_allclose(frames.from_body(move, axes), f.v_rel_paper, atol=0.09)
+    np.testing.assert_allclose(frames.from_body(toward, axes), f.u1, atol=0.009)
+    assert move[0] == pytest.approx(float(np.dot(f.v_rel_paper, f.u)), abs=0.051)  # forward: the closing speed
 
 
 @pytest.mark.parametrize("spec", ["tuned+fewshot", "tuned+reasoning"])
