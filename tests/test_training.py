@@ -95,6 +95,18 @@ def test_exported_gguf_adapter_is_the_trained_one(run, data):
     assert abs(untuned - s["eval_loss_before"]) < 0.1, (untuned, s["eval_loss_before"])
 
 
+def test_a_checkpoint_exports_on_its_own(run, tmp_path):
+    """Flying a run while it trains, or keeping an earlier step: checkpoint 2's adapter is not the final one."""
+    from training.export import ExportError
+
+    out, _, final = run
+    early = export_adapter(out, tmp_path / "step2.gguf", outtype="q8_0", checkpoint="2")
+    assert early["size"] == pytest.approx(final["size"], rel=0.01) and early["sha256"] != final["sha256"]
+    assert early["adapter_dir"].endswith("checkpoint-2")
+    with pytest.raises(ExportError, match="no adapter checkpoint 'checkpoint-3'; it has checkpoint-2, checkpoint-4"):
+        export_adapter(out, tmp_path / "x.gguf", checkpoint="3")
+
+
 def _tuned_registry(tmp_path, monkeypatch, run) -> str:
     out, _, adapter = run
     shipped = backends.models_toml_path().read_text()

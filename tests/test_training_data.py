@@ -195,3 +195,19 @@ def test_dagger_flies_the_student_and_trains_on_the_experts_labels(tmp_path):
 
     fmt = action_format("apply_throttle")
     assert replies == [fmt.serialise(ThrottleAction(tuple(r["label"]["throttle"]))) for r in decisions]
+
+
+@pytest.mark.slow
+def test_dagger_with_a_key_student_is_labelled_with_keys_and_builds_key_examples(tmp_path):
+    """The shipped key-answering model flies its own strategy; the expert labels its states with keys."""
+    out = tmp_path / "dagger"
+    assert main(["demos", "--student", "smollm2-135m-mpc-discrete", "--threads", "1", "--episodes", "1",
+                 "--timeout", "15", "--out", str(out), "--quiet"]) == 0
+    (path,) = list((out / "episodes").glob("*.jsonl"))
+    records = list(tr.read(path))
+    assert records[0]["operator"]["strategy"] == "tuned+discrete"
+    assert records[0]["operator"]["labelled_by"]["discrete"] is True
+    decisions = [r for r in records if r["type"] == "decision"]
+    assert decisions and all(r["source"] == "model" and set(r["label"]) >= {"ft", "rt", "dt"} for r in decisions)
+    manifest = build([out], tmp_path / "d", validation=0.0)
+    assert manifest["action_format"] == "perform_action"

@@ -108,9 +108,29 @@ def _run_dir(run: str | Path) -> tuple[Path, dict[str, Any]]:
     return run, json.loads(summary.read_text())
 
 
-def export_adapter(run: str | Path, out: str | Path, *, outtype: str = "f16") -> dict[str, Any]:
-    """A LoRA run's peft adapter -> one GGUF LoRA file (for `Llama(lora_path=...)`)."""
-    run, summary = _run_dir(run)
+def _checkpoint(run: Path, checkpoint: str) -> tuple[Path, dict[str, Any]]:
+    """A checkpoint's adapter folder and the run's config (a run still training has no summary)."""
+    name = checkpoint if checkpoint.startswith("checkpoint-") else f"checkpoint-{checkpoint}"
+    folder = run / "checkpoints" / name
+    config = run / "config.json"
+    if not (folder / "adapter_config.json").is_file() or not config.is_file():
+        have = sorted(p.name for p in (run / "checkpoints").glob("checkpoint-*")) if (run / "checkpoints").is_dir() else []
+        raise ExportError(f"{run} has no adapter checkpoint {name!r}; it has {', '.join(have) or 'none'}")
+    return folder, json.loads(config.read_text())
+
+
+def export_adapter(run: str | Path, out: str | Path, *, outtype: str = "f16",
+                   checkpoint: str | None = None) -> dict[str, Any]:
+    """A LoRA run's peft adapter -> one GGUF LoRA file (for `Llama(lora_path=...)`).
+
+    `checkpoint` ("195" or "checkpoint-195"): that checkpoint's adapter instead of the final one,
+    to fly a run while it trains or to keep an earlier step that flew better."""
+    if checkpoint is not None:
+        adapter, summary = _checkpoint(Path(run), str(checkpoint))
+        run = Path(run)
+    else:
+        run, summary = _run_dir(run)
+        adapter = run / "adapter"
     if summary.get("method") != "lora":
         raise ExportError(f"{run} trained full weights, not a LoRA adapter; `agent export` converts adapters only "
                           "(train with --method lora, the default)")
@@ -118,10 +138,10 @@ def export_adapter(run: str | Path, out: str | Path, *, outtype: str = "f16") ->
         raise ExportError(f"outtype {outtype!r}: choose one of {', '.join(OUTTYPES)}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _run_converter("convert_lora_to_gguf.py", [str(run / "adapter"), "--base", str(run / "base"),
+    _run_converter("convert_lora_to_gguf.py", [str(adapter), "--base", str(run / "base"),
                                                "--outfile", str(out), "--outtype", outtype])
     return {"path": str(out), "size": out.stat().st_size, "sha256": sha256_file(out), "outtype": outtype,
-            "base": summary["base"], "base_gguf": summary["base_gguf"]}
+            "base": summary["base"], "base_gguf": summary["base_gguf"], "adapter_dir": str(adapter)}
 
 
 def models_toml_block(name: str, info: dict[str, Any], *, adapter_rel: str, hf_adapter_rel: str | None = None,

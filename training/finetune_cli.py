@@ -48,6 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--out", help="the GGUF adapter to write, e.g. adapters/smollm2-135m-mpc.gguf")
     ex.add_argument("--outtype", choices=["f32", "f16", "bf16", "q8_0"], default="q8_0",
                     help="adapter tensor type (default %(default)s: the smallest; same held-out loss as f16 here)")
+    ex.add_argument("--checkpoint", help="export OUT/checkpoints/checkpoint-N (give N) instead of the final adapter")
     ex.add_argument("--name", help="models.toml entry name for the tuned model (default: the file's stem)")
     ex.add_argument("--strategy", help="the strategy it was trained for (default: tuned+discrete when its data "
                                        "replied with perform_action, else tuned)")
@@ -121,7 +122,7 @@ def _export(args: argparse.Namespace) -> int:
             return 0
         if not args.run or not args.out:
             return _fail("give the fine-tune's folder and --out FILE.gguf, e.g. agent export runs/ft --out adapters/NAME.gguf")
-        info: dict[str, Any] = export_adapter(args.run, args.out, outtype=args.outtype)
+        info: dict[str, Any] = export_adapter(args.run, args.out, outtype=args.outtype, checkpoint=args.checkpoint)
     except ExportError as exc:
         return _fail(str(exc))
     import backends
@@ -130,7 +131,8 @@ def _export(args: argparse.Namespace) -> int:
     out = Path(args.out)
     hf_rel = None
     if args.hf_adapter:
-        _copy_peft(Path(args.run) / "adapter", Path(args.hf_adapter))
+        source = Path(args.run) / "adapter" if args.checkpoint is None else Path(info["adapter_dir"])
+        _copy_peft(source, Path(args.hf_adapter))
         hf_rel = _relative_to(Path(args.hf_adapter), toml.parent)
     name = args.name or out.stem
     strategy = args.strategy or _trained_for(Path(args.run))
