@@ -7,13 +7,27 @@ from __future__ import annotations
 
 from typing import Any
 
-DEFAULT_MODEL = "smollm2-135m"
+DEFAULT_MODEL = "smollm2-135m-mpc-discrete"  # pe1: the tuned model that flies best within the demo's time
+BASE_MODEL = "smollm2-135m"  # the other games' default (no tuned model for them yet), with DEFAULT_STRATEGY
 DEFAULT_SCENARIO = "pe1_e3_i3"
 DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
+
+
+def default_model(game: str = "pe1", strategy: str | None = None) -> str:
+    """The model `agent run` flies when none is named: the tuned DEFAULT_MODEL on pe1 with the
+    strategy it was trained for (or none given); the untuned BASE_MODEL for any other prompt or
+    game, since a tuned model only knows its own prompt."""
+    import backends
+    from agent.strategies import parse
+
+    tuned = backends.load_registry().get(DEFAULT_MODEL)
+    if game != "pe1" or tuned is None or not tuned.strategy:
+        return BASE_MODEL
+    return DEFAULT_MODEL if strategy is None or parse(strategy) == parse(tuned.strategy) else BASE_MODEL
 
 
 def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
@@ -24,6 +38,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
                    game: str | None = None, text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
     """An operator from CLI-style choices: a baseline policy, or a model behind a backend.
 
+    `model` None: `default_model(game, strategy)`.
     `strategy` None: the one a tuned model's models.toml entry names (what it was trained on),
     else DEFAULT_STRATEGY. `scenario` (or `game`: pe1, lbg1, sb1) picks the KSPDG game it flies;
     pe1 when neither is given. `mode` "text" is constrained decoding with a line of free text (at
@@ -45,14 +60,17 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
         raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
     import backends
 
+    if model is None:
+        model = default_model(game.name, strategy)
+
     if strategy is None:
-        entry = backends.load_registry().get(model or DEFAULT_MODEL)
+        entry = backends.load_registry().get(model)
         strategy = (entry.strategy if entry else None) or DEFAULT_STRATEGY
     strat = parse(strategy)  # fail on a typo before loading a model
     games.check_strategy(strat, game)
 
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
-    engine = backends.load(model or DEFAULT_MODEL, backend=backend, mode="constrained" if mode == "text" else mode,
+    engine = backends.load(model, backend=backend, mode="constrained" if mode == "text" else mode,
                            **overrides)
     return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed, game=game,
                        text_chars=text_chars if mode == "text" else 0)

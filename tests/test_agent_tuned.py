@@ -101,3 +101,14 @@ def test_every_tuned_decision_is_the_system_prompt_and_one_observation(spec, rep
     command = op.decide(sim.make("pe1_e1_i3").reset(seed=0)[0]).command
     assert command.throttle == {"tuned": (0.5, -0.25, 0.0), "tuned+discrete": (1.0, 0.0, -1.0)}[spec]
     assert command.ref_frame == frame
+
+
+def test_agent_run_flies_the_shipped_tuned_model_on_pe1_and_the_base_model_for_anything_else():
+    from agent.build import BASE_MODEL, DEFAULT_MODEL, default_model
+    import backends
+
+    entry = backends.load_registry()[DEFAULT_MODEL]
+    assert entry.base == BASE_MODEL and entry.strategy == "tuned+discrete" and entry.adapter
+    assert default_model("pe1") == default_model("pe1", "tuned+discrete") == DEFAULT_MODEL
+    assert default_model("pe1", "compact+fewshot") == BASE_MODEL  # a tuned model only knows its own prompt
+    assert default_model("lbg1") == default_model("sb1") == BASE_MODEL  # tuned on pe1 only

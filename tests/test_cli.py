@@ -54,7 +54,7 @@ def test_replay_prints_and_plots_a_finished_run(tmp_path, capsys):
     (["run", "--model", "/nowhere/mistral.gguf", "--backend", "llamacpp"], "/nowhere/mistral.gguf"),
     (["run", "--latency", "soon", "--policy", "naive"], "latency 'soon' is not valid"),
     (["run", "--latency", "calibrated", "--cost-model", "results/calibration/smollm2-135m@onboard.json",
-      "--threads", "2"], "calibrated with threads=1, this run has 2"),
+      "--model", "smollm2-135m", "--threads", "2"], "calibrated with threads=1, this run has 2"),
     (["replay", "/nowhere/transcript.jsonl"], "no transcript at /nowhere/transcript.jsonl"),
 ])
 def test_user_errors_print_one_line_naming_the_fix_and_exit_2(args, message):
@@ -95,7 +95,7 @@ def test_calibrated_run_uses_the_cached_cost_model_and_reports_its_fit(tmp_path)
     committed = ROOT / "results/calibration/smollm2-135m@onboard.json"
     (cache / "smollm2-135m@llamacpp-1t-2048ctx.json").write_text(committed.read_text())
     out = tmp_path / "run"
-    proc = agent("run", "--latency", "calibrated", "--threads", "1", "--n-ctx", "2048", "--timeout", "20",
+    proc = agent("run", "--model", "smollm2-135m", "--latency", "calibrated", "--threads", "1", "--n-ctx", "2048", "--timeout", "20",
                  "--scenario", "pe1_e1_i3", "--out", str(out), "--quiet", env={"LSO_CALIBRATION_CACHE": str(cache)})
     assert proc.returncode == 0, proc.stderr
     assert "calibrating once" not in proc.stdout and "cost model: " in proc.stdout
