@@ -43,13 +43,16 @@ def env(tmp_path, monkeypatch):
     return toml, data, paths
 
 
-def test_shipped_models_toml_is_valid_and_names_the_six_models_and_the_tuned_one(monkeypatch):
+def test_shipped_models_toml_is_valid_and_names_the_six_models_and_the_tuned_ones(monkeypatch):
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
-                         "gpt-3.5-turbo", "gpt-4o-mini", "smollm2-135m-mpc"]
+                         "gpt-3.5-turbo", "gpt-4o-mini", "smollm2-135m-mpc", "smollm2-135m-mpc-discrete"]
     tuned = reg["smollm2-135m-mpc"]
     assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
+    keys = reg["smollm2-135m-mpc-discrete"]  # the default of agent run on pe1
+    assert keys.base == "smollm2-135m" and keys.strategy == "tuned+discrete"
+    assert keys.adapter.endswith("smollm2-135m-mpc-discrete.gguf") and len(keys.adapter_sha256) == 64
     assert reg["smollm2-135m"].sha256 == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
     assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
     assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF

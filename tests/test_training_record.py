@@ -21,6 +21,9 @@ def _fly(args, script, timeout=60.0):
     return (exit code, everything it printed)."""
     pid, fd = pty.fork()
     if pid == 0:  # the child: the pty is its controlling terminal, as in a person's shell
+        # and Ctrl-C interrupts, as there, even when the suite itself was started in the background
+        # (a non-interactive shell starts background jobs with SIGINT ignored, which exec inherits)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         os.execv(AGENT, [AGENT, "record", *args])
     out, t0, pending, ready_at = b"", time.monotonic(), list(script), None
     while True:
