@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="fly episodes with a model or a baseline policy")
     run.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="engine (default: the model entry's first)")
     run.add_argument("--model", help=f"models.toml name, GGUF path or API model id (default {DEFAULT_MODEL} "
-                                      f"on pe1, {BASE_MODEL} on the other games)")
+                                      f"on pe1, {BASE_MODEL} on the other games or with another --strategy)")
     run.add_argument("--policy", choices=list(POLICIES), help="fly a baseline or the mpc expert instead of a model")
     run.add_argument("--scenario", default=DEFAULT_SCENARIO,
                      help="pe1_e{1..4}_i{1..4}, lbg1_lg{0,1,2}_i{1,2} or sb1_e1_i{1..5} (default %(default)s)")
