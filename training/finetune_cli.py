@@ -131,8 +131,7 @@ def _export(args: argparse.Namespace) -> int:
     out = Path(args.out)
     hf_rel = None
     if args.hf_adapter:
-        source = Path(args.run) / "adapter" if args.checkpoint is None else Path(info["adapter_dir"])
-        _copy_peft(source, Path(args.hf_adapter))
+        _copy_peft(Path(info["adapter_dir"]), Path(args.hf_adapter))  # the very adapter just converted
         hf_rel = _relative_to(Path(args.hf_adapter), toml.parent)
     name = args.name or out.stem
     strategy = args.strategy or _trained_for(Path(args.run))
