@@ -43,17 +43,23 @@ def env(tmp_path, monkeypatch):
     return toml, data, paths
 
 
-def test_shipped_models_toml_is_valid_and_names_the_six_models_and_the_tuned_ones(monkeypatch):
+def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_one_and_the_tuned_ones(monkeypatch):
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
-                         "gpt-3.5-turbo", "gpt-4o-mini", "smollm2-135m-mpc", "smollm2-135m-mpc-discrete"]
+                         "smollm2-135m-q4_0", "gpt-3.5-turbo", "gpt-4o-mini", "smollm2-135m-mpc", "smollm2-135m-mpc-discrete",
+                         "smollm2-135m-q4_0-mpc-discrete"]
     tuned = reg["smollm2-135m-mpc"]
     assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
     keys = reg["smollm2-135m-mpc-discrete"]  # the default of agent run on pe1
     assert keys.base == "smollm2-135m" and keys.strategy == "tuned+discrete"
     assert keys.adapter.endswith("smollm2-135m-mpc-discrete.gguf") and len(keys.adapter_sha256) == 64
     assert reg["smollm2-135m"].sha256 == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
+    fast = reg["smollm2-135m-q4_0-mpc-discrete"]  # the keys adapter trained on, and flying, the Q4_0 weights
+    assert (fast.base, fast.file_owner, fast.quantisation, fast.strategy) == (
+        "smollm2-135m-q4_0", "smollm2-135m-q4_0", "Q4_0", "tuned+discrete")
+    q4_0 = reg["smollm2-135m-q4_0"]
+    assert (q4_0.quantise_from, q4_0.quantisation, q4_0.sha256, q4_0.size) == ("smollm2-135m", "Q4_0", *SMOLLM2_Q4_0)
     assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
     assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF
     assert reg["gpt-4o-mini"].backends == ("openai",) and reg["gpt-4o-mini"].model == "gpt-4o-mini"
@@ -83,7 +89,7 @@ def test_wrong_sha256_leaves_no_file_that_looks_complete(env):
                               f"{hashlib.sha256(data).hexdigest()}; the packages do not hold this model "
                               f"(check the entry in {toml})")
     folder = cache_dir() / "tiny"
-    assert list(folder.iterdir()) == []  # neither tiny.gguf nor a .partial file
+    assert [p.name for p in folder.iterdir() if not p.name.startswith(".")] == []  # neither tiny.gguf nor a .partial file
     [row] = backends.list_models()
     assert row["installed"] is False
 
@@ -126,7 +132,7 @@ def test_unknown_model_name(env):
     (lambda t: t.replace('licence = "MIT"', 'licence = "MIT"\nthread = 2'),
      "[models.tiny] unknown field 'thread' (known fields: description, backends, parameters, context_length, "
      "licence, path, packages, no_deps, files, file, sha256, size, quantisation, chat_format, threads, n_ctx, "
-     "model, base_url, api_key_env, notes, base, adapter, adapter_sha256, hf_adapter, strategy)"),
+     "model, base_url, api_key_env, notes, base, adapter, adapter_sha256, hf_adapter, strategy, quantise_from)"),
     (lambda t: t.replace('parameters = "1K"\n', ""), "[models.tiny] missing required field 'parameters'"),
     (lambda t: t.replace("context_length = 128", 'context_length = "128"'),
      "[models.tiny] field 'context_length' must be an integer, got string '128'"),
@@ -211,3 +217,140 @@ def test_malformed_tuned_entry_names_the_field(env, edit, message):
     with pytest.raises(BackendError) as err:
         load_registry()
     assert message in str(err.value)
+
+
+QUANTISED = """
+[models.small]
+backends = ["llamacpp"]
+path = "{src}"
+sha256 = "{sha}"
+size = {size}
+parameters = "135M"
+quantisation = "Q4_1"
+context_length = 8192
+chat_format = "gguf"
+licence = "Apache-2.0"
+
+[models.small-q4_0]
+description = "small as Q4_0"
+quantise_from = "small"
+quantisation = "Q4_0"
+sha256 = "{q_sha}"
+size = {q_size}
+
+[models.small-q4_0-tuned]
+base = "small-q4_0"
+adapter = "{adapter}"
+adapter_sha256 = "{adapter_sha}"
+strategy = "tuned+discrete"
+"""
+SMOLLM2_Q4_0 = ("aa4256f3b46eb4add75ece1c0eeac1c6e4f1ec0c93e6fbe64fe1770f4ad09ae8", 91726912)
+
+
+@pytest.fixture()
+def quantised(tmp_path, monkeypatch):
+    """A private models.toml whose Q4_0 entry is made from the real SmolLM2 Q4_1 file."""
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    shipped = get_entry("smollm2-135m-mpc-discrete")
+    src = backends.registry.model_path(get_entry("smollm2-135m"))
+    adapter = backends.adapter_path(shipped)
+    monkeypatch.setenv("LSO_MODEL_CACHE", str(tmp_path / "cache"))
+    toml = tmp_path / "models.toml"
+    text = QUANTISED.format(src=src, sha=get_entry("smollm2-135m").sha256, size=src.stat().st_size,
+                            q_sha=SMOLLM2_Q4_0[0], q_size=SMOLLM2_Q4_0[1], adapter=adapter,
+                            adapter_sha=shipped.adapter_sha256)
+    toml.write_text(text)
+    monkeypatch.setenv("LSO_MODELS_TOML", str(toml))
+    return toml, text
+
+
+def test_quantise_from_makes_the_q4_0_file_once_on_first_use_and_a_tuned_entry_flies_it(quantised):
+    import gguf
+
+    entry = get_entry("small-q4_0")
+    assert (entry.parameters, entry.context_length, entry.quantisation) == ("135M", 8192, "Q4_0")  # inherited; own type
+    made = backends.registry.model_path(entry)  # no fetch asked for: made on first use
+    assert made == cache_dir() / "small-q4_0" / "small-q4_0.gguf"
+    assert backends.registry.sha256_file(made) == SMOLLM2_Q4_0[0] and made.stat().st_size == SMOLLM2_Q4_0[1]
+    types = {t.tensor_type.name for t in gguf.GGUFReader(str(made)).tensors if t.name.endswith("attn_q.weight")}
+    assert types == {"Q4_0"}
+    assert sorted(p.name for p in made.parent.iterdir()) == [".small-q4_0.gguf.lock", "small-q4_0.gguf"]  # no partial
+    mtime = made.stat().st_mtime_ns
+    assert backends.fetch_model("small-q4_0") == {"name": "small-q4_0", "path": str(made), "fetched": False, "verified": True}
+    assert made.stat().st_mtime_ns == mtime  # not made twice
+    tuned = get_entry("small-q4_0-tuned")
+    assert (tuned.file_owner, tuned.quantisation) == ("small-q4_0", "Q4_0")
+    assert backends.registry.model_path(tuned) == made
+    assert backends.verify_models(["small-q4_0-tuned"])[0]["ok"]
+
+
+def test_quantise_from_with_another_sha256_says_so_and_leaves_no_file(quantised):
+    toml, text = quantised
+    toml.write_text(text.replace(SMOLLM2_Q4_0[0], "0" * 64))
+    with pytest.raises(BackendError) as err:
+        backends.fetch_model("small-q4_0")
+    message = str(err.value)
+    assert message.startswith("model 'small-q4_0': llama.cpp (llama-cpp-python ")
+    assert f"quantised small to Q4_0 with sha256 {SMOLLM2_Q4_0[0]}, expected {'0' * 64}" in message
+    assert "update the entry's sha256 and size" in message
+    folder = cache_dir() / "small-q4_0"
+    assert not folder.exists() or [p.name for p in folder.iterdir() if not p.name.startswith(".")] == []
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('quantise_from = "small"', 'quantise_from = "smal"'),
+     "[models.small-q4_0] field 'quantise_from' names 'smal', which is not another entry"),
+    (lambda t: t.replace('quantise_from = "small"', 'quantise_from = "small"\npath = "x.gguf"'),
+     "[models.small-q4_0] field 'path' is not allowed with 'quantise_from'"),
+    (lambda t: t.replace('quantisation = "Q4_0"\n', ""),
+     "[models.small-q4_0] missing required field 'quantisation' (an entry with 'quantise_from' is a re-quantised model"),
+    (lambda t: t.replace('quantisation = "Q4_0"', 'quantisation = "Q4_0"\nquantise_from_x = 1'),
+     "[models.small-q4_0] unknown field 'quantise_from_x'"),
+])
+def test_malformed_quantised_entry_names_the_field(quantised, edit, message):
+    toml, text = quantised
+    toml.write_text(edit(text))
+    with pytest.raises(BackendError) as err:
+        load_registry()
+    assert message in str(err.value)
+
+
+def test_unknown_quantisation_type_lists_llama_cpp_s_types(tmp_path):
+    from backends.quantise import quantise
+
+    with pytest.raises(BackendError) as err:
+        quantise(tmp_path / "in.gguf", tmp_path / "out.gguf", "Q4_9")
+    assert str(err.value).startswith("llama.cpp has no quantisation 'Q4_9'; choose from ")
+    assert "Q4_0" in str(err.value) and "Q8_0" in str(err.value)
+
+
+def _make_in_a_process(name: str, out) -> None:
+    try:
+        out.put(str(backends.registry.model_path(get_entry(name))))
+    except Exception as exc:  # reported to the test, which names it
+        out.put(f"{type(exc).__name__}: {exc}")
+
+
+def test_a_second_worker_needing_the_q4_0_file_while_the_first_makes_it_waits_for_it(quantised):
+    """A study's workers start a little apart; the second must wait for the first's file, not
+    delete its half-written one (what a 2-worker study hit: FileNotFoundError on the partial)."""
+    import multiprocessing
+    import time
+
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    folder = cache_dir() / "small-q4_0"
+    first = ctx.Process(target=_make_in_a_process, args=("small-q4_0-tuned", out))
+    first.start()
+    deadline = time.monotonic() + 120
+    while not list(folder.glob("*.partial-*")) and first.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert list(folder.glob("*.partial-*")), "the first process never started writing"
+    second = ctx.Process(target=_make_in_a_process, args=("small-q4_0-tuned", out))
+    second.start()
+    got = [out.get(timeout=120) for _ in range(2)]
+    for p in (first, second):
+        p.join(timeout=60)
+    made = folder / "small-q4_0.gguf"
+    assert got == [str(made)] * 2
+    assert backends.registry.sha256_file(made) == SMOLLM2_Q4_0[0]
