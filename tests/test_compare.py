@@ -225,3 +225,19 @@ def test_a_model_may_fly_its_own_strategies_beside_the_studys():
         build({"models": [{"name": "x", "strategies": []}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")
     with pytest.raises(StudyError, match="model 'x'"):
         build({"models": [{"name": "x", "strategies": ["no-such-part"]}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")
+
+
+def test_a_slow_model_may_fly_fewer_seeds_than_the_study():
+    study = build({"name": "few", "models": ["smollm2-135m", {"name": "qwen2.5-coder-0.5b", "seeds": 2},
+                                            {"name": "gemma3-270m", "seeds": [7]}],
+                   "baselines": ["naive"], "scenarios": ["pe1_e1_i3", "pe1_e3_i3"], "seeds": 5}, "few.toml")
+    seeds = {}
+    for j in study.jobs:
+        seeds.setdefault(j.model or j.policy, set()).add(j.seed)
+    assert seeds == {"smollm2-135m": {0, 1, 2, 3, 4}, "qwen2.5-coder-0.5b": {0, 1}, "gemma3-270m": {7},
+                     "naive": {0, 1, 2, 3, 4}}
+    assert len(study.jobs) == (5 + 2 + 1 + 5) * 2
+    with pytest.raises(StudyError, match="model 'x': seeds must be >= 1"):
+        build({"models": [{"name": "x", "seeds": 0}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")
+    with pytest.raises(StudyError, match="model 'x': seeds must be a count or a list of integers"):
+        build({"models": [{"name": "x", "seeds": [1.5]}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")

@@ -7,6 +7,7 @@ its results file already holds and a report can group rows without guessing.
     models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
               { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" },   # a model's own profile
               { name = "smollm2-135m-mpc", strategies = ["tuned"] },       # a model's own strategies
+              { name = "qwen2.5-coder-0.5b", seeds = 3 },                  # fewer seeds for a slow model
               { name = "smollm2-135m", backend = "openai", base_url = "http://127.0.0.1:8080/v1" }]
     strategies = ["augmented+fewshot"]
     modes = ["constrained", "text", "free"]   # reply modes (default: [run] mode, else constrained)
@@ -155,6 +156,16 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
     return Profile(name, int(merged["threads"]), float(merged["memory_gib"]), int(merged["n_ctx"]), str(latency))
 
 
+def _seeds(value: Any, where: str, what: str) -> list[int]:
+    """A seed count (0..N-1) or an explicit list."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        _require(value >= 1, where, f"{what} must be >= 1 (a count) or a list of integers")
+        return list(range(value))
+    _require(isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool) for s in value),
+             where, f"{what} must be a count or a list of integers")
+    return list(value)
+
+
 def build(data: dict[str, Any], where: str = "<study>") -> Study:
     """Validate a parsed study and expand it into jobs."""
     import sim
@@ -175,11 +186,7 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     _require(isinstance(scenarios, list) and scenarios, where, "scenarios must be a non-empty list, e.g. [\"pe1_e3_i3\"]")
     for s in scenarios:
         _require(s in sim.ALL_SCENARIOS, where, f"unknown scenario {s!r}; valid: {', '.join(sim.ALL_SCENARIOS)}")
-    seeds = data.get("seeds", 1)
-    if isinstance(seeds, int) and not isinstance(seeds, bool):
-        _require(seeds >= 1, where, "seeds must be >= 1 (a count) or a list of integers")
-        seeds = list(range(seeds))
-    _require(isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds), where, "seeds must be a count or a list of integers")
+    seeds = _seeds(data.get("seeds", 1), where, "seeds")
 
     from agent.build import MODES
 
@@ -222,11 +229,12 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     models = []
     for m in data.get("models", []):
         if isinstance(m, str):
-            models.append((m, None, profile, strategies, None))
+            models.append((m, None, profile, strategies, None, seeds))
         else:
-            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile", "strategies", "base_url"},
+            _require(isinstance(m, dict) and "name" in m and set(m) <= {"name", "backend", "profile", "strategies", "base_url",
+                                                                        "seeds"},
                      where, "each model is a name or { name = ..., backend = ..., profile = ..., strategies = [...], "
-                            "base_url = ... }")
+                            "base_url = ..., seeds = ... }")
             _require(m.get("base_url") is None or m.get("backend") == "openai", where,
                      f"model {m['name']!r}: base_url needs backend = \"openai\" (an OpenAI-compatible server)")
             mp = m.get("profile", pname)
@@ -240,7 +248,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                     parse(x)
                 except StrategyError as exc:
                     raise StudyError(f"{where}: model {m['name']!r}: {exc}") from None
-            models.append((m["name"], m.get("backend"), profiles[mp], own, m.get("base_url")))
+            own_seeds = _seeds(m["seeds"], where, f"model {m['name']!r}: seeds") if "seeds" in m else seeds
+            models.append((m["name"], m.get("backend"), profiles[mp], own, m.get("base_url"), own_seeds))
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
@@ -252,14 +261,14 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     def skipped(**fields: str) -> bool:
         return any(all(fields[k] in (v if isinstance(v, list) else [v]) for k, v in rule.items()) for rule in skip)
 
-    for model, backend, model_profile, model_strategies, base_url in models:
+    for model, backend, model_profile, model_strategies, base_url, model_seeds in models:
         for strat in model_strategies:
             name = parse(strat).name
             for mode in modes:
                 for sc in scenarios:
                     if skipped(model=model, strategy=name, mode=mode, scenario=sc, profile=model_profile.name):
                         continue
-                    for seed in seeds:
+                    for seed in model_seeds:
                         jobs.append(Job(sc, seed, name, model_profile, model=model, backend=backend, mode=mode,
                                         base_url=base_url, run=run, env=env))
     for b in baselines:
