@@ -11,7 +11,9 @@ Two decoding paths, same prompt and same grammar language:
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import io
 import os
 import time
 from typing import Any
@@ -59,14 +61,20 @@ class LlamaCppBackend(Backend):
             raise BackendError(f"LoRA adapter not found: {self.lora_path}; check the path or the entry's 'adapter' field")
         self.threads = int(threads or min(2, os.cpu_count() or 1))
         self._n_ctx = int(n_ctx or 4096)
+        # The bindings map llama.cpp's log levels one off (its WARN prints as an error even when
+        # verbose=False): a LoRA adapter on a repacked Q4_0 file would print 210 "fallback to CPU"
+        # lines at every load. Held back unless verbose, and quoted if the load fails.
+        chatter = io.StringIO()
         try:
-            self.llm = Llama(self.path, n_ctx=self._n_ctx, n_threads=self.threads, n_threads_batch=self.threads,
-                             n_batch=n_batch, n_ubatch=n_batch, seed=seed, flash_attn=flash_attn,
-                             lora_path=self.lora_path, verbose=verbose)
+            with contextlib.nullcontext() if verbose else contextlib.redirect_stderr(chatter):
+                self.llm = Llama(self.path, n_ctx=self._n_ctx, n_threads=self.threads, n_threads_batch=self.threads,
+                                 n_batch=n_batch, n_ubatch=n_batch, seed=seed, flash_attn=flash_attn,
+                                 lora_path=self.lora_path, verbose=verbose)
         except (ValueError, RuntimeError, OSError) as exc:
             what = f"{self.path} with adapter {self.lora_path}" if self.lora_path else self.path
-            raise BackendError(f"llama.cpp could not load {what} ({exc}); is it a GGUF file (and a LoRA GGUF made "
-                               f"for this base)? run `agent models verify`") from None
+            said = " | ".join(chatter.getvalue().strip().splitlines()[-3:])
+            raise BackendError(f"llama.cpp could not load {what} ({exc}{'; llama.cpp said: ' + said if said else ''}); "
+                               f"is it a GGUF file (and a LoRA GGUF made for this base)? run `agent models verify`") from None
         self.vocab = llama_cpp.llama_model_get_vocab(self.llm.model)
         self.chat_format = chat_format
         try:

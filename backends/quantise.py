@@ -38,7 +38,7 @@ def quantise(src: str | Path, dst: str | Path, quantisation: str, *, threads: in
     params.nthread = threads
     log = logging.getLogger("llama-cpp-python")  # the bindings' log filter: drop the per-tensor lines
     level = log.level
-    log.setLevel(logging.ERROR)
+    log.setLevel(logging.CRITICAL)  # its WARN maps to ERROR in the bindings (one level off)
     try:
         rc = llama_cpp.llama_model_quantize(str(src).encode(), str(dst).encode(), params)
     finally:

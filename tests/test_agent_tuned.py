@@ -108,7 +108,23 @@ def test_agent_run_flies_the_shipped_tuned_model_on_pe1_and_the_base_model_for_a
     import backends
 
     entry = backends.load_registry()[DEFAULT_MODEL]
-    assert entry.base == BASE_MODEL and entry.strategy == "tuned+discrete" and entry.adapter
+    assert entry.base == "smollm2-135m-q4_0" and entry.quantise_from == BASE_MODEL  # the base file as Q4_0
+    assert entry.strategy == "tuned+discrete" and entry.adapter
     assert default_model("pe1") == default_model("pe1", "tuned+discrete") == DEFAULT_MODEL
     assert default_model("pe1", "compact+fewshot") == BASE_MODEL  # a tuned model only knows its own prompt
     assert default_model("lbg1") == default_model("sb1") == BASE_MODEL  # tuned on pe1 only
+
+
+def test_the_default_model_loads_without_llama_cpp_chatter_and_answers_keys(capfd):
+    """The bindings print llama.cpp's warnings as errors: a LoRA on the repacked Q4_0 file used to
+    put 210 "fallback to CPU" lines in front of every `agent run` and `make demo`."""
+    from agent.build import DEFAULT_MODEL, build_operator
+
+    capfd.readouterr()
+    op = build_operator(model=DEFAULT_MODEL, threads=1, scenario="pe1_e1_i3")
+    decision = op.decide(sim.make("pe1_e1_i3").reset(seed=0)[0])
+    op.backend.close()
+    err = capfd.readouterr().err
+    assert "fallback to CPU" not in err and "llama_" not in err, err[:500]
+    assert decision.command is not None and decision.command.ref_frame == BODY
+    assert set(decision.command.throttle) <= {-1.0, 0.0, 1.0}  # perform_action keys
