@@ -1,7 +1,8 @@
 """models.toml: which models exist, where their files come from, and whether they are here intact.
 
 Lookup order for the file: $LSO_MODELS_TOML, then the repository root next to this package, then
-`sys.prefix/share/llm-spacecraft-operator/models.toml` (where the wheel installs it).
+`sys.prefix/share/llm-spacecraft-operator/models.toml` (where the wheel installs it). Relative
+paths in it are relative to its folder ($LSO_MODELS_DIR overrides).
 Model files come from a path, or from PyPI packages (one file used in place, or parts
 concatenated into the cache folder: $LSO_MODEL_CACHE or ~/.cache/llm-spacecraft-operator/models).
 A tuned model is an entry with `base` (another entry, whose fields and file it inherits) and
@@ -279,7 +280,7 @@ def _package_file(rel: str, entry: ModelEntry) -> Path | None:
     if p.is_absolute():
         return p
     if rel.startswith("./") or rel.startswith("../"):
-        return Path(entry.source_file).parent / rel
+        return _entry_dir(entry) / rel
     top, _, rest = rel.partition("/")
     try:
         spec = importlib.util.find_spec(top)
@@ -296,7 +297,15 @@ def _package_file(rel: str, entry: ModelEntry) -> Path | None:
 
 def _relative(entry: ModelEntry, path: str) -> Path:
     p = Path(path).expanduser()
-    return p if p.is_absolute() else Path(entry.source_file).parent / p
+    return p if p.is_absolute() else _entry_dir(entry) / p
+
+
+def _entry_dir(entry: ModelEntry) -> Path:
+    """What an entry's relative paths (adapters, ./files) are relative to: its models.toml's folder,
+    or $LSO_MODELS_DIR, which a study worker sets when it flies a copy of the driver's models.toml
+    kept in the cache (the copy's folder holds no adapters)."""
+    env = os.environ.get("LSO_MODELS_DIR")
+    return Path(env) if env else Path(entry.source_file).parent
 
 
 def _target(entry: ModelEntry) -> Path | None:

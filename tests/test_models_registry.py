@@ -354,3 +354,22 @@ def test_a_second_worker_needing_the_q4_0_file_while_the_first_makes_it_waits_fo
     made = folder / "small-q4_0.gguf"
     assert got == [str(made)] * 2
     assert backends.registry.sha256_file(made) == SMOLLM2_Q4_0[0]
+
+
+def test_a_study_worker_flying_the_drivers_copy_of_models_toml_still_finds_the_adapters(env, monkeypatch):
+    """models.toml edited while a study runs: workers fly the driver's text from a copy in the
+    cache, whose folder holds no adapters/; the tuned entries' adapters must still resolve (a
+    study lost 90 episodes to "adapter ... is missing" this way)."""
+    from agent.compare.worker import use_registry
+
+    toml, _, _ = env
+    adapter = toml.parent / "adapters" / "tiny.gguf"
+    adapter.parent.mkdir()
+    adapter.write_bytes(b"GGUF adapter bytes")
+    driver_text = toml.read_text() + TUNED.format(sha=hashlib.sha256(adapter.read_bytes()).hexdigest())
+    toml.write_text(driver_text + '\n# edited after the study started\n')
+    monkeypatch.delenv("LSO_MODELS_DIR", raising=False)
+    use_registry({"path": str(toml), "text": driver_text})
+    copy = Path(os.environ["LSO_MODELS_TOML"])
+    assert copy != toml and copy.read_text() == driver_text  # the driver's entries, not the edited file
+    assert backends.adapter_path(get_entry("tiny-tuned")) == adapter

@@ -99,6 +99,8 @@ def use_registry(registry: dict[str, str] | None) -> None:
             tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
             tmp.write_text(registry["text"], encoding="utf-8")
             os.replace(tmp, path)
+        # its relative paths (the adapters/ of tuned entries) still mean the driver's folder
+        os.environ["LSO_MODELS_DIR"] = str(Path(registry["path"]).parent)
     os.environ["LSO_MODELS_TOML"] = str(path)
 
 
