@@ -15,6 +15,9 @@ from typing import Any
 
 GOALS_MS = {"smollm2-135m": 840.0, "qwen2.5-coder-0.5b": 2000.0}
 STRATEGIES = ("augmented", "compact")
+# Tuned models fly their own prompt on the on-board profile's single thread; the fine-tuning
+# issue's goal for a tuned SmolLM2-135M is a decision p50 <= 400 ms there.
+TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-discrete": 400.0}
 
 
 def observations(n: int, scenario: str = "pe1_e3_i3") -> list[Any]:
@@ -50,7 +53,7 @@ def bench(model: str, strategy: str, obs: list[Any], threads: int | None = None)
     lat = [d.latency_s * 1000 for d in warm]
     lat_sorted = sorted(lat)
     return {
-        "model": model, "strategy": strategy, "n": len(warm),
+        "model": model, "strategy": strategy, "threads": threads or "default", "n": len(warm),
         "first_ms": decisions[0].latency_s * 1000,
         "p50_ms": statistics.median(lat), "p95_ms": lat_sorted[min(len(lat) - 1, int(0.95 * len(lat)))],
         "new_prompt_tokens": statistics.median(d.prompt_tokens - d.cached_tokens for d in warm),
@@ -62,17 +65,24 @@ def bench(model: str, strategy: str, obs: list[Any], threads: int | None = None)
 
 
 def run(models: list[str] | None = None, n: int = 12, threads: int | None = None) -> list[dict[str, Any]]:
-    """One row per installed model x prompt style."""
-    from backends import list_models
+    """One row per installed model x prompt style, then each tuned model on its own prompt, 1 thread."""
+    from backends import get_entry, list_models
 
     installed = {r["name"] for r in list_models() if r["installed"]}
-    models = models or [m for m in GOALS_MS if m in installed]
+    chosen = models or [m for m in GOALS_MS if m in installed] + list(TUNED_GOALS_MS)
     obs = observations(n + 1)
-    return [bench(m, s, obs, threads) for m in models for s in STRATEGIES]
+    rows = []
+    for m in chosen:
+        strategy = get_entry(m).strategy
+        if strategy:  # a tuned model: its own prompt, the on-board thread
+            rows.append({**bench(m, strategy, obs, threads or 1), "goal_ms": TUNED_GOALS_MS.get(m)})
+        else:
+            rows += [bench(m, s, obs, threads) for s in STRATEGIES]
+    return rows
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    cols = ["model", "strategy", "n", "first_ms", "p50_ms", "p95_ms", "new_prompt_tokens", "completion_tokens", "valid", "goal_ms"]
+    cols = ["model", "strategy", "threads", "n", "first_ms", "p50_ms", "p95_ms", "new_prompt_tokens", "completion_tokens", "valid", "goal_ms"]
     lines = [" | ".join(cols)]
     for r in rows:
         lines.append(" | ".join(f"{r[c]:.0f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
