@@ -146,3 +146,27 @@ def test_calibrated_episodes_repeat_exactly_and_seeds_differ_through_the_jitter(
         assert np.isclose(np.log(d["charged_s"] / d["predicted_s"]), cm.residuals).any()
     assert a.forced_tokens == 9 * a.decisions
     assert a.latency_fit["wall"]["n"] == a.decisions and a.latency_fit["wall"]["measured_mean_ms"] < 5
+
+
+def test_a_tuned_models_calibration_flies_its_own_short_prompt_first():
+    """Fitted only on the untuned prompts, the tuned SmolLM2's cost model overcharged its own
+    decisions by 32% in the finetune study; its calibration now starts with its own prompt."""
+    import backends
+    from agent.compare.calibration import WORKLOADS, Leg, _own_strategy, calibrate, legs_for
+
+    assert legs_for("quick") == WORKLOADS["quick"]
+    assert legs_for("quick", "tuned+discrete") == (Leg("tuned+discrete", "constrained", "pe1_e1_i3", 30.0),
+                                                   *WORKLOADS["quick"])
+    assert _own_strategy("smollm2-135m-q4_0-mpc-discrete") == "tuned+discrete"
+    assert _own_strategy("smollm2-135m") is None and _own_strategy("/some/file.gguf") is None
+    engine = backends.load("smollm2-135m-q4_0-mpc-discrete", threads=1)
+    try:
+        cm = calibrate(engine, model="smollm2-135m-q4_0-mpc-discrete", workload="quick", own_strategy="tuned+discrete",
+                       profile={"name": "t", "threads": 1, "n_ctx": 4096, "memory_gib": 0})
+    finally:
+        engine.close()
+    assert cm.meta["legs"][0] == "tuned+discrete constrained pe1_e1_i3 30s"
+    own = [s for s in cm.samples if s["leg"] == 0]
+    others = [s for s in cm.samples if s["leg"] > 0]
+    assert len(own) >= 5 and others
+    assert max(s["prompt_tokens"] for s in own) < min(s["prompt_tokens"] for s in others)  # the short prompt

@@ -8,7 +8,8 @@ profile's budget. Legs fly with no latency charged, so each has a fixed number o
 whatever the model's speed; what is measured is every model call's wall time and, for a
 1-thread profile, the deciding thread's CPU time, which other processes on a shared machine
 barely disturb (on a dedicated flight computer the two agree). The first leg is a whole episode
-of the studies' usual strategy, and the fit says how well the other legs predict it.
+of the studies' usual strategy (a tuned model's own prompt, for a tuned model: its short prompt is
+nothing like the others'), and the fit says how well the other legs predict it.
 
 `calibrate_job(job, path)` is the executor step (any executor: a local process, a Ray task):
 it applies the profile's limits, loads the model, calibrates and writes the file. A stored file
@@ -27,7 +28,7 @@ from typing import Any, Iterator
 
 from agent.latency import CostModel, fit, load
 
-__all__ = ["Leg", "WORKLOADS", "calibrate", "calibrate_job", "file_name", "load_for", "for_backend", "user_cache",
+__all__ = ["Leg", "WORKLOADS", "legs_for", "calibrate", "calibrate_job", "file_name", "load_for", "for_backend", "user_cache",
            "prepare", "StudyCostModels"]
 
 
@@ -58,6 +59,18 @@ WORKLOADS: dict[str, tuple[Leg, ...]] = {
         Leg("compact+reasoning", "constrained", "pe1_e3_i3", 20.0),
     ),
 }
+
+
+def legs_for(workload: str, own_strategy: str | None = None) -> tuple[Leg, ...]:
+    """The workload's legs; a tuned model's own strategy flies first, a whole episode, so that the
+    fit sees the decisions the model makes in a study (a cost model fitted only on the untuned
+    prompts overcharged the tuned SmolLM2 by 32%: 431 ms predicted, 325 ms measured)."""
+    if workload not in WORKLOADS:
+        raise ValueError(f"unknown calibration workload {workload!r}; choose from {', '.join(WORKLOADS)}")
+    legs = WORKLOADS[workload]
+    if own_strategy is None:
+        return legs
+    return (Leg(own_strategy, "constrained", legs[0].scenario, legs[0].seconds),) + legs
 
 
 def file_name(job: dict[str, Any]) -> str:
@@ -106,17 +119,15 @@ def _clock(threads: int, backend: str | None) -> str:
 
 
 def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: str = "standard",
-              on_leg: Callable[[int, Leg], None] | None = None) -> CostModel:
-    """Fly the workload's legs on `backend` and fit the cost model of its decisions."""
+              on_leg: Callable[[int, Leg], None] | None = None, own_strategy: str | None = None) -> CostModel:
+    """Fly the workload's legs (`legs_for`) on `backend` and fit the cost model of its decisions."""
     import sim
     from agent import transcript as tr
     from agent.compare import environment
     from agent.loop import run_episode
     from agent.operator import LLMOperator
 
-    if workload not in WORKLOADS:
-        raise ValueError(f"unknown calibration workload {workload!r}; choose from {', '.join(WORKLOADS)}")
-    legs = WORKLOADS[workload]
+    legs = legs_for(workload, own_strategy)
     facts = _profile_facts(profile)
     load_before = os.getloadavg()
     start = time.perf_counter()
@@ -151,6 +162,14 @@ def _error_note(path: Path) -> Path:
     return path.with_name(path.name + ".error")
 
 
+def _own_strategy(model: str) -> str | None:
+    """The strategy a tuned models.toml entry was trained for (None for anything else)."""
+    import backends
+
+    entry = backends.load_registry().get(model)
+    return entry.strategy if entry is not None else None
+
+
 def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") -> None:
     """Executor step: under the job's profile limits, load its model, calibrate, write `path`.
 
@@ -170,7 +189,8 @@ def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") ->
         operator = build_operator(model=job["model"], backend=job["backend"], strategy="compact", threads=threads,
                                   n_ctx=int(profile["n_ctx"]))
         try:
-            cm = calibrate(operator.backend, model=job["model"], profile=profile, workload=workload)
+            cm = calibrate(operator.backend, model=job["model"], profile=profile, workload=workload,
+                           own_strategy=_own_strategy(job["model"]))
         finally:
             operator.backend.close()
         cm.save(path)
@@ -262,5 +282,5 @@ def for_backend(backend: Any, *, path: str | Path | None = None, workload: str =
         if not p.exists():
             if on_calibrate:
                 on_calibrate(p)
-            calibrate(backend, model=model, profile=facts, workload=workload).save(p)
+            calibrate(backend, model=model, profile=facts, workload=workload, own_strategy=_own_strategy(model)).save(p)
     return _checked(load(p), p, model, facts)

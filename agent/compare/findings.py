@@ -277,7 +277,8 @@ def cost_model_section(records: list[dict[str, Any]], out: Path) -> list[str]:
              "Latency `calibrated`: each model decision is charged `predicted x exp(r)`, predicted from its token "
              "counts by the model's cost model, `r` drawn with the episode's seed from the calibration's residuals. "
              "Errors are median / worst, relative (absolute): in the calibration (all its decisions; and its whole "
-             "episode of compact+fewshot, predicted by a fit without it), and over this study's episodes "
+             "episode of its first leg, compact+fewshot or a tuned model's own strategy, named below, predicted by "
+             "a fit without it), and over this study's episodes "
              "(median of the episodes' median errors / worst decision) against the measured wall time (what a "
              "loaded machine adds) and the deciding thread's CPU time.", "",
              "| model | cost model [ms] | measured on | calibration fit | held-out episode | "
@@ -297,8 +298,9 @@ def cost_model_section(records: list[dict[str, Any]], out: Path) -> list[str]:
                  f"{load_avg:.2f}, {cm.machine.get('date', '?')[:10]}" if isinstance(load_avg, float) else cm.clock)
         held = (cm.fit.get("held_out") or {})
         held_first = held.get(cm.meta.get("legs", [None])[0]) if cm.meta.get("legs") else None
+        first = (cm.meta.get("legs") or ["?"])[0].split(" ")[0]
         lines.append(f"| {name(recs[-1]['job']['subject'])} | {coeffs} | {where} | {pct(cm.fit.get('in_sample'))} | "
-                     f"{pct(held_first)} | {over(recs, 'wall')} | {over(recs, 'thread_cpu')} |")
+                     f"{pct(held_first)} ({first}) | {over(recs, 'wall')} | {over(recs, 'thread_cpu')} |")
     loads = [r.get("load_average") for recs in by_file.values() for r in recs if r.get("load_average") is not None]
     if loads:
         lines += ["", f"Load average while the study ran: median {np.median(loads):.2f}, max {max(loads):.2f} "
