@@ -241,3 +241,23 @@ def test_a_slow_model_may_fly_fewer_seeds_than_the_study():
         build({"models": [{"name": "x", "seeds": 0}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")
     with pytest.raises(StudyError, match="model 'x': seeds must be a count or a list of integers"):
         build({"models": [{"name": "x", "seeds": [1.5]}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")
+
+
+def test_models_flag_keeps_what_the_study_file_says_about_each_chosen_model(tmp_path):
+    """`agent compare studies/finetune.toml --models TUNED` once flew the tuned model on the study's
+    untuned prompt (compact+fewshot, 3x its decision time) because --models dropped its table."""
+    import argparse
+
+    from agent.compare.cli import _study
+
+    study_file = tmp_path / "s.toml"
+    study_file.write_text('models = [{ name = "smollm2-135m-q4_0-mpc-discrete", strategies = ["tuned+discrete"] },\n'
+                          '          { name = "gemma3-270m", seeds = 1 }, "smollm2-135m"]\n'
+                          'strategies = ["compact+fewshot"]\nbaselines = ["mpc"]\nscenarios = ["pe1_e1_i3"]\nseeds = 3\n')
+    args = argparse.Namespace(study=str(study_file), models="smollm2-135m-q4_0-mpc-discrete,gemma3-270m,qwen2.5-coder-0.5b",
+                              strategies=None, modes=None, scenarios=None, baselines=None, seeds=None, profile=None)
+    cells = {}
+    for j in _study(args).jobs:
+        cells.setdefault((j.model or j.policy, j.strategy), set()).add(j.seed)
+    assert cells == {("smollm2-135m-q4_0-mpc-discrete", "tuned+discrete"): {0, 1, 2}, ("gemma3-270m", "compact+fewshot"): {0},
+                     ("qwen2.5-coder-0.5b", "compact+fewshot"): {0, 1, 2}, ("mpc", "-"): {0, 1, 2}}

@@ -43,6 +43,15 @@ def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any
     return LocalExecutor(workers)
 
 
+def _chosen_models(in_file: list[Any], names: list[str]) -> list[Any]:
+    """--models NAMES over a study file: a model the file configures keeps its table (its own
+    strategies, seeds, profile: a tuned model must not fly the study's untuned prompt), in the
+    file's order; other names fly as plain entries."""
+    name = lambda m: m if isinstance(m, str) else m.get("name") if isinstance(m, dict) else None
+    kept = [m for m in in_file if name(m) in names]
+    return kept + [n for n in names if n not in {name(m) for m in kept}]
+
+
 def _study(args: argparse.Namespace) -> Any:
     from agent.compare.study import StudyError, build, read
 
@@ -56,6 +65,8 @@ def _study(args: argparse.Namespace) -> Any:
         value = getattr(args, flag)
         if value is not None:
             data[key] = [v.strip() for v in value.split(",") if v.strip()]
+    if args.models is not None and args.study:
+        data["models"] = _chosen_models(read(args.study).get("models", []), data["models"])
     if args.seeds is not None:
         data["seeds"] = args.seeds
     if args.profile:
