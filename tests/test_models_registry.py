@@ -368,7 +368,7 @@ def test_a_study_worker_flying_the_drivers_copy_of_models_toml_still_finds_the_a
     adapter.write_bytes(b"GGUF adapter bytes")
     driver_text = toml.read_text() + TUNED.format(sha=hashlib.sha256(adapter.read_bytes()).hexdigest())
     toml.write_text(driver_text + '\n# edited after the study started\n')
-    monkeypatch.delenv("LSO_MODELS_DIR", raising=False)
+    monkeypatch.setenv("LSO_MODELS_DIR", "")  # recorded, so the worker's setting is undone after the test
     use_registry({"path": str(toml), "text": driver_text})
     copy = Path(os.environ["LSO_MODELS_TOML"])
     assert copy != toml and copy.read_text() == driver_text  # the driver's entries, not the edited file
