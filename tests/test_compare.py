@@ -261,3 +261,25 @@ def test_models_flag_keeps_what_the_study_file_says_about_each_chosen_model(tmp_
         cells.setdefault((j.model or j.policy, j.strategy), set()).add(j.seed)
     assert cells == {("smollm2-135m-q4_0-mpc-discrete", "tuned+discrete"): {0, 1, 2}, ("gemma3-270m", "compact+fewshot"): {0},
                      ("qwen2.5-coder-0.5b", "compact+fewshot"): {0, 1, 2}, ("mpc", "-"): {0, 1, 2}}
+
+
+def test_records_name_the_commit_and_only_a_change_of_code_marks_it_dirty(tmp_path):
+    """A study appends to results/ as it goes; that must not mark its later records "+dirty"."""
+    from agent.compare.environment import commit
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "results.jsonl").write_text("{}\n")
+    (tmp_path / "policy.py").write_text("GAIN = 1\n")
+    git("add", ".")
+    git("commit", "-q", "-m", "one")
+    clean = commit(tmp_path)
+    assert clean is not None and len(clean) == 12 and "+" not in clean
+    (tmp_path / "results" / "results.jsonl").write_text("{}\n{}\n")  # the study's second record
+    assert commit(tmp_path) == clean
+    (tmp_path / "policy.py").write_text("GAIN = 2\n")  # the code that flies changed
+    assert commit(tmp_path) == clean + "+dirty"

@@ -38,16 +38,24 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def commit() -> str | None:
-    """The source tree's git commit (with "+dirty" when it has uncommitted changes), or None."""
-    root = Path(__file__).resolve().parents[2]
+# A study writes its records into the tree (results/, runs/): that is data, not a change of code.
+DATA_DIRS = ("results", "runs")
+
+
+def commit(root: Path | None = None) -> str | None:
+    """The source tree's git commit (with "+dirty" when its code has uncommitted changes), or None.
+
+    Changes under DATA_DIRS do not count: otherwise a study's own first record would mark every
+    later one dirty."""
+    root = root or Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
                               text=True, timeout=10)
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                *(f":(exclude){d}" for d in DATA_DIRS)],
+                               cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head.stdout.strip() + ("+dirty" if dirty else "")
