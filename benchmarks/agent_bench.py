@@ -16,8 +16,10 @@ from typing import Any
 GOALS_MS = {"smollm2-135m": 840.0, "qwen2.5-coder-0.5b": 2000.0}
 STRATEGIES = ("augmented", "compact")
 # Tuned models fly their own prompt on the on-board profile's single thread; the fine-tuning
-# issue's goal for a tuned SmolLM2-135M is a decision p50 <= 400 ms there.
-TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-discrete": 400.0}
+# issue's goals for a decision p50 there: <= 400 ms for a tuned SmolLM2-135M, <= 1 s for a tuned
+# Qwen2.5-Coder-0.5B.
+TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-discrete": 400.0,
+                  "qwen2.5-coder-0.5b-q4_0-mpc-discrete": 1000.0}
 
 
 def observations(n: int, scenario: str = "pe1_e3_i3") -> list[Any]:

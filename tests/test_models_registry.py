@@ -11,6 +11,8 @@ import backends
 from backends import BackendError
 from backends.registry import cache_dir, get_entry, load_registry
 
+ROOT = Path(__file__).resolve().parents[1]
+
 GOOD = """
 [models.tiny]
 backends = ["llamacpp"]
@@ -43,12 +45,13 @@ def env(tmp_path, monkeypatch):
     return toml, data, paths
 
 
-def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_one_and_the_tuned_ones(monkeypatch):
+def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_ones_and_the_tuned_ones(monkeypatch):
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
-                         "smollm2-135m-q4_0", "gpt-3.5-turbo", "gpt-4o-mini", "smollm2-135m-mpc", "smollm2-135m-mpc-discrete",
-                         "smollm2-135m-q4_0-mpc-discrete"]
+                         "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gpt-3.5-turbo", "gpt-4o-mini",
+                         "smollm2-135m-mpc", "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
+                         "qwen2.5-coder-0.5b-q4_0-mpc-discrete"]
     tuned = reg["smollm2-135m-mpc"]
     assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
     keys = reg["smollm2-135m-mpc-discrete"]  # the default of agent run on pe1
@@ -60,6 +63,10 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_o
         "smollm2-135m-q4_0", "smollm2-135m-q4_0", "Q4_0", "tuned+discrete")
     q4_0 = reg["smollm2-135m-q4_0"]
     assert (q4_0.quantise_from, q4_0.quantisation, q4_0.sha256, q4_0.size) == ("smollm2-135m", "Q4_0", *SMOLLM2_Q4_0)
+    qwen = reg["qwen2.5-coder-0.5b-q4_0-mpc-discrete"]  # Qwen tuned on its own Q4_0 file
+    assert (qwen.base, qwen.file_owner, qwen.quantisation, qwen.strategy) == (
+        "qwen2.5-coder-0.5b-q4_0", "qwen2.5-coder-0.5b-q4_0", "Q4_0", "tuned+discrete")
+    assert reg["qwen2.5-coder-0.5b-q4_0"].quantise_from == "qwen2.5-coder-0.5b"
     assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
     assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF
     assert reg["gpt-4o-mini"].backends == ("openai",) and reg["gpt-4o-mini"].model == "gpt-4o-mini"
@@ -244,6 +251,17 @@ adapter = "{adapter}"
 adapter_sha256 = "{adapter_sha}"
 strategy = "tuned+discrete"
 """
+def test_every_shipped_adapter_is_in_the_repository_with_the_sha256_models_toml_names(monkeypatch):
+    """A fresh clone flies the tuned models with nothing trained by hand: their files must be here."""
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    tuned = [e for e in load_registry().values() if e.adapter]
+    assert len(tuned) == 4
+    for entry in tuned:
+        path = ROOT / entry.adapter
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == entry.adapter_sha256, entry.name
+        assert (ROOT / entry.hf_adapter / "adapter_model.safetensors").is_file(), entry.name
+
+
 SMOLLM2_Q4_0 = ("aa4256f3b46eb4add75ece1c0eeac1c6e4f1ec0c93e6fbe64fe1770f4ad09ae8", 91726912)
 
 
