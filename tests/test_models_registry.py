@@ -51,7 +51,7 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_o
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
                          "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gpt-3.5-turbo", "gpt-4o-mini",
                          "smollm2-135m-mpc", "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
-                         "qwen2.5-coder-0.5b-q4_0-mpc-discrete"]
+                         "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger"]
     tuned = reg["smollm2-135m-mpc"]
     assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
     keys = reg["smollm2-135m-mpc-discrete"]  # the default of agent run on pe1
@@ -67,6 +67,8 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_o
     assert (qwen.base, qwen.file_owner, qwen.quantisation, qwen.strategy) == (
         "qwen2.5-coder-0.5b-q4_0", "qwen2.5-coder-0.5b-q4_0", "Q4_0", "tuned+discrete")
     assert reg["qwen2.5-coder-0.5b-q4_0"].quantise_from == "qwen2.5-coder-0.5b"
+    dagger = reg["smollm2-135m-q4_0-mpc-dagger"]  # the default after one DAgger round on its own flights
+    assert (dagger.base, dagger.strategy) == ("smollm2-135m-q4_0", "tuned+discrete")
     assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
     assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF
     assert reg["gpt-4o-mini"].backends == ("openai",) and reg["gpt-4o-mini"].model == "gpt-4o-mini"
@@ -255,7 +257,7 @@ def test_every_shipped_adapter_is_in_the_repository_with_the_sha256_models_toml_
     """A fresh clone flies the tuned models with nothing trained by hand: their files must be here."""
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     tuned = [e for e in load_registry().values() if e.adapter]
-    assert len(tuned) == 4
+    assert len(tuned) == 5
     for entry in tuned:
         path = ROOT / entry.adapter
         assert hashlib.sha256(path.read_bytes()).hexdigest() == entry.adapter_sha256, entry.name
