@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-discrete"  # pe1: the tuned model that flies best within the demo's time
+DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
 BASE_MODEL = "smollm2-135m"  # the other games' default (no tuned model for them yet), with DEFAULT_STRATEGY
 DEFAULT_SCENARIO = "pe1_e3_i3"
 DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU

@@ -19,6 +19,7 @@ STRATEGIES = ("augmented", "compact")
 # issue's goals for a decision p50 there: <= 400 ms for a tuned SmolLM2-135M, <= 1 s for a tuned
 # Qwen2.5-Coder-0.5B.
 TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-discrete": 400.0,
+                  "smollm2-135m-q4_0-mpc-dagger": 400.0,
                   "qwen2.5-coder-0.5b-q4_0-mpc-discrete": 1000.0}
 
 
