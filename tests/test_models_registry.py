@@ -54,7 +54,7 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_o
                          "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger"]
     tuned = reg["smollm2-135m-mpc"]
     assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
-    keys = reg["smollm2-135m-mpc-discrete"]  # the default of agent run on pe1
+    keys = reg["smollm2-135m-mpc-discrete"]  # the keys adapter, trained on the Q4_1 file
     assert keys.base == "smollm2-135m" and keys.strategy == "tuned+discrete"
     assert keys.adapter.endswith("smollm2-135m-mpc-discrete.gguf") and len(keys.adapter_sha256) == 64
     assert reg["smollm2-135m"].sha256 == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
@@ -253,6 +253,8 @@ adapter = "{adapter}"
 adapter_sha256 = "{adapter_sha}"
 strategy = "tuned+discrete"
 """
+
+
 def test_every_shipped_adapter_is_in_the_repository_with_the_sha256_models_toml_names(monkeypatch):
     """A fresh clone flies the tuned models with nothing trained by hand: their files must be here."""
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
