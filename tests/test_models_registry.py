@@ -9,7 +9,7 @@ import pytest
 
 import backends
 from backends import BackendError
-from backends.registry import cache_dir, get_entry, load_registry
+from backends.registry import adapter_path, cache_dir, get_entry, hf_adapter_path, load_registry
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -260,10 +260,9 @@ def test_every_shipped_adapter_is_in_the_repository_with_the_sha256_models_toml_
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     tuned = [e for e in load_registry().values() if e.adapter]
     assert len(tuned) == 5
-    for entry in tuned:
-        path = ROOT / entry.adapter
-        assert hashlib.sha256(path.read_bytes()).hexdigest() == entry.adapter_sha256, entry.name
-        assert (ROOT / entry.hf_adapter / "adapter_model.safetensors").is_file(), entry.name
+    for entry in tuned:  # the loaders' own resolution and sha256 check (BackendError on a mismatch)
+        assert adapter_path(entry, force=True).parent == ROOT / "adapters", entry.name
+        assert (hf_adapter_path(entry) / "adapter_model.safetensors").is_file(), entry.name
 
 
 SMOLLM2_Q4_0 = ("aa4256f3b46eb4add75ece1c0eeac1c6e4f1ec0c93e6fbe64fe1770f4ad09ae8", 91726912)
