@@ -1,8 +1,11 @@
 """The chat history, kept like the paper's and trimmed to the model's context by a token budget.
 
-The system prompt and pinned turns (the few-shot replies, the CoT example) always stay. When the
-history outgrows the budget, the oldest unpinned turns go, down to `refill` of the budget at once,
+The system prompt and pinned turns (the few-shot replies, the CoT example) stay while they fit. When
+the history outgrows the budget, the oldest unpinned turns go, down to `refill` of the budget at once,
 so the kept prefix stays the same for many decisions and the backend's prefix cache keeps hitting.
+If the pinned turns alone still overflow (the paper's long few-shot prompts in a 2k on-board
+context), the oldest pinned exchanges go next, just enough to fit: without that every later
+question would overflow the context and the rest of the episode would coast.
 """
 from __future__ import annotations
 
@@ -80,3 +83,9 @@ class Conversation:
             # Keep roles alternating: the reply of a dropped question goes with it.
             while i < len(self.turns) - keep and self.turns[i].role == "assistant" and not self.turns[i].pinned:
                 del self.turns[i]
+        # Still over: the pinned turns alone do not fit, so the oldest pinned exchanges go too
+        # (only as many as needed: the newest few-shot example is the one closest to now).
+        while len(self.turns) > keep and self.tokens > self.budget:
+            del self.turns[0]
+            while len(self.turns) > keep and self.turns[0].role == "assistant":
+                del self.turns[0]

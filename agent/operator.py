@@ -23,7 +23,7 @@ from agent.features import DEFAULT_HORIZON, Features
 from agent.fewshot import FewShotSchedule
 from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
-from backends.base import BackendError, ContextOverflowError
+from backends.base import FREE_MAX_TOKENS, BackendError, ContextOverflowError
 from sim.frames import DEFAULT_ROLL_DEG
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
@@ -123,8 +123,12 @@ class LLMOperator:
                                          reasoning_max_chars=reasoning_max_chars)
         # None: the backend's safe budget for the format (what the grammar can emit; 256 in free mode).
         self.max_tokens = max_tokens
-        reserve = max_tokens or (48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0)
-                                 + self.text_chars // 2)
+        # The room the reply needs, as the backend will ask for it (backends.base): 256 tokens in
+        # free mode, the format's safe budget when constrained. History that leaves less than that
+        # free overflows the context at every long prompt.
+        reserve = max_tokens or (FREE_MAX_TOKENS if free else max(
+            self.format.max_tokens,
+            48 + (reasoning_max_chars // 2 if self.strategy.wants_reasoning else 0) + self.text_chars // 2))
         self.temperature = temperature
         self.seed = seed
         self.horizon = horizon

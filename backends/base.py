@@ -13,6 +13,7 @@ __all__ = ["Backend", "Decision", "BackendError", "ContextOverflowError", "MODES
 Message = dict[str, str]
 MODES = ("constrained", "free")
 PROFILE_OPTIONS = ("threads", "n_ctx")  # the compute-profile options an engine may take (see Backend)
+FREE_MAX_TOKENS = 256  # a free reply's default token allowance: the paper's replies are a sentence or two, then the call
 
 
 class BackendError(RuntimeError):
@@ -81,7 +82,7 @@ class Backend(ABC):
                max_tokens: int | None = None, temperature: float = 0.0, seed: int | None = None) -> Decision:
         """Ask for one action. A reply that does not parse is a Decision with `error` set."""
         if max_tokens is None:
-            max_tokens = action_format.max_tokens if self.mode != "free" else 256
+            max_tokens = action_format.max_tokens if self.mode != "free" else FREE_MAX_TOKENS
         start = time.perf_counter()
         decision = self._decide(list(messages), action_format, max_tokens=int(max_tokens),
                                 temperature=float(temperature), seed=seed)

@@ -40,13 +40,27 @@ def test_trimming_frees_room_at_once_so_the_prefix_stays_stable():
        st.integers(60, 400))
 def test_any_history_ends_within_budget_with_the_newest_question_kept(turns, budget):
     c = Conversation("sys", words, budget=budget)
-    pinned_tokens = 0
     for n_user, n_reply, pin in turns:
         c.add("user", "u " * n_user, pinned=pin)
         c.add("assistant", "a " * n_reply, pinned=pin)
-        if pin:
-            pinned_tokens += n_user + n_reply + 2 * MESSAGE_OVERHEAD
     last_user, last_reply = turns[-1][0], turns[-1][1]
     newest = last_user + last_reply + 2 * MESSAGE_OVERHEAD
-    assert c.tokens <= max(budget, c._system_tokens + pinned_tokens + newest)
+    # pinned turns included: only the exchange now may stand over the budget
+    assert c.tokens <= max(budget, c._system_tokens + newest)
     assert c.messages()[-1]["content"] == "a " * last_reply
+    roles = [m["role"] for m in c.messages()[1:]]
+    assert roles[0] == "user" and all(a != b for a, b in zip(roles, roles[1:])), roles
+
+
+def test_pinned_few_shot_turns_that_alone_overflow_give_way_oldest_first():
+    """Three long few-shot exchanges in a small context: the oldest goes, the newest two stay."""
+    c = Conversation("sys", words, budget=150)
+    for k in range(3):
+        c.add("user", f"example {k} " + "w " * 40, pinned=True)
+        c.add("assistant", f"manual {k}", pinned=True)
+    c.add("user", "now " * 10)
+    contents = [m["content"] for m in c.messages()[1:]]
+    assert c.tokens <= 150
+    assert not any(x.startswith("example 0") for x in contents)
+    assert contents[0].startswith("example 1") and contents[2].startswith("example 2")
+    assert contents[-1].startswith("now")
