@@ -1,7 +1,11 @@
 """The report's statistics against distributions whose answers are known."""
+import math
+
 import numpy as np
 import pytest
 
+from agent.compare.cells import avg_ci, fmt
+from agent.compare.findings import diff_text
 from agent.compare.stats import compare, detectable_difference, mean_interval, seeds_needed, wilson_interval
 
 
@@ -24,8 +28,19 @@ def test_bootstrap_interval_covers_the_true_mean_about_as_often_as_it_says(n, lo
 def test_intervals_are_reproducible_and_degenerate_cases_are_points():
     x = [112.0, 95.3, 130.1, 101.7, 88.0]
     assert mean_interval(x) == mean_interval(x)
-    assert mean_interval([5.0, 5.0, 5.0]) == (5.0, 5.0, 5.0)
-    assert mean_interval([42.0]) == (42.0, 42.0, 42.0)
+    assert mean_interval([5.0, 5.0, 5.0]) == (5.0, 5.0, 5.0)  # the same episode on every seed
+
+
+def test_one_seed_a_scenario_has_no_interval_rather_than_a_zero_width_one():
+    m, lo, hi = mean_interval([42.0])
+    assert m == 42.0 and math.isnan(lo) and math.isnan(hi)
+    m, lo, hi = mean_interval({"e1": [29.7], "e3": [32.4]})
+    assert m == pytest.approx(31.05) and math.isnan(lo) and math.isnan(hi)
+    c = compare({"e1": [29.7], "e3": [32.4]}, {"e1": [71.1], "e3": [72.5]})
+    assert c.difference == pytest.approx(-40.75) and math.isnan(c.low) and math.isnan(c.high)
+    assert 0 < c.p_value <= 1  # the permutation test still says how often chance does as well
+    assert diff_text(c).startswith("-40.8 (1 seed a side), p=")
+    assert fmt((lo, hi), "ci") == "-" and avg_ci(m, (lo, hi)) == f"{m:.1f} (1 seed)"
 
 
 def test_wilson_interval_matches_published_values():

@@ -23,7 +23,7 @@ def fmt(v: Any, key: str) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
     if key == "ci":
-        return f"{v[0]:.1f}-{v[1]:.1f}"
+        return "-" if any(math.isnan(x) for x in v) else f"{v[0]:.1f}-{v[1]:.1f}"
     if key == "captured":
         k, n, lo, hi = v
         return f"{k}/{n} ({lo:.0%}-{hi:.0%})"
@@ -34,6 +34,13 @@ def fmt(v: Any, key: str) -> str:
     if isinstance(v, float):
         return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "charged", "peak_mb", "size_mb") else f"{v:.2f}"
     return str(v)
+
+
+def avg_ci(avg: float, ci: tuple[float, float]) -> str:
+    """`65.9 (60.1-71.8)`; with one seed a scenario there is no interval: `65.9 (1 seed)`."""
+    if any(math.isnan(x) for x in ci):
+        return f"{avg:.1f} (1 seed)"
+    return f"{avg:.1f} ({ci[0]:.1f}-{ci[1]:.1f})"
 
 
 def job_mode(job: dict[str, Any]) -> str:

@@ -4,14 +4,15 @@ and how well the latency cost models predicted the decisions.
 """
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agent.compare.cells import (Cell, Tables, best_cells, cells_of, fmt, label, name, overall, ranked_cells,
-                                 several_modes, several_profiles)
+from agent.compare.cells import (Cell, Tables, avg_ci, best_cells, cells_of, fmt, label, name, overall,
+                                 ranked_cells, several_modes, several_profiles)
 
 
 def headline_pairs(tables: Tables) -> list[tuple[Cell, Cell, str]]:
@@ -67,7 +68,8 @@ def comparison_section(tables: Tables) -> list[str]:
 def diff_text(c: Any) -> str:
     """A comparison as the tables print it: difference (95% CI), p; bold when significant."""
     p = "p<0.001" if c.p_value < 0.001 else f"p={c.p_value:.3f}"
-    text = f"{c.difference:+.1f} ({c.low:+.1f} to {c.high:+.1f}), {p}"
+    interval = "1 seed a side" if math.isnan(c.low) else f"{c.low:+.1f} to {c.high:+.1f}"
+    text = f"{c.difference:+.1f} ({interval}), {p}"
     return f"**{text}**" if c.significant else text
 
 
@@ -119,7 +121,7 @@ def summary_section(tables: Tables) -> list[str]:
     for key in order:
         cell = cells[key]
         m = cell_summary(cell)
-        per = [f"{cell[sc]['best']:.1f} / {cell[sc]['avg']:.1f} ({cell[sc]['ci'][0]:.1f}-{cell[sc]['ci'][1]:.1f})"
+        per = [f"{cell[sc]['best']:.1f} / {avg_ci(cell[sc]['avg'], cell[sc]['ci'])}"
                if sc in cell else "-" for sc in scenarios]
         rows = list(cell.values())
         failed = "-"
@@ -128,7 +130,7 @@ def summary_section(tables: Tables) -> list[str]:
             failed = f"{sum(r.get('failed', 0) for r in rows)} / {asked}"
         p50 = float(np.median([r["p50"] for r in rows]))
         lines.append("| " + " | ".join([label(key, show, modes)] + per + [
-            f"{m['avg']:.1f} ({m['ci'][0]:.1f}-{m['ci'][1]:.1f})", f"{m['captured']}/{m['episodes']}",
+            avg_ci(m['avg'], m['ci']), f"{m['captured']}/{m['episodes']}",
             f"{p50:.0f}" if p50 >= 1 else f"{p50:.2f}", f"{m['charged']:.0f}" if m['charged'] >= 1 else f"{m['charged']:.2f}",
             _peak(rows), failed]) + " |")
     return lines + [""]
@@ -159,7 +161,7 @@ def paper_section(tables: Tables) -> list[str]:
                   "latency [ms] | new prompt tok/dec | completion tok/dec |", "|---|---|---|---|---|---|---|---|---|"]
         for k in sorted(keys, key=lambda k: (k[1], ("free", "text", "constrained").index(k[2]) if k[2] in ("free", "text", "constrained") else 9)):
             m = summary[k]
-            avg = f"{m['avg']:.1f} ({m['ci'][0]:.1f}-{m['ci'][1]:.1f})"
+            avg = avg_ci(m['avg'], m['ci'])
             if k == ranked[0]:
                 avg = f"**{avg}**"
             part = "" if m["scenarios"] == n_sc else f" ({m['scenarios']} of {n_sc} scenarios)"

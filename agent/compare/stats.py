@@ -36,12 +36,15 @@ def mean_interval(values: Sequence[float] | Mapping[str, Sequence[float]], level
                   n_resamples: int = 9999, seed: int = RNG_SEED) -> tuple[float, float, float]:
     """(mean, low, high): the BCa bootstrap interval of the mean. Given {stratum: values}, the mean
     of the strata's means, seeds resampled within each stratum. A sample with no spread has
-    nothing to resample, so its interval is the value itself."""
+    nothing to resample, so its interval is the value itself; one seed a stratum has measured no
+    spread at all, so it has no interval (low and high are NaN)."""
     groups = [np.asarray(v, dtype=np.float64) for v in (values.values() if isinstance(values, Mapping) else [values])]
     groups = [g for g in groups if g.size]
     if not groups:
         return (math.nan, math.nan, math.nan)
     m = float(_mean_of_means(*groups))
+    if all(g.size == 1 for g in groups):
+        return (m, math.nan, math.nan)
     if all(g.size == 1 or np.ptp(g) == 0 for g in groups):
         return (m, m, m)
     groups = [g if g.size > 1 else np.repeat(g, 2) for g in groups]  # a lone value resamples to itself
@@ -96,8 +99,8 @@ def _strata(a: Sequence[float] | Mapping[str, Sequence[float]],
 def compare(a: Sequence[float] | Mapping[str, Sequence[float]], b: Sequence[float] | Mapping[str, Sequence[float]],
             *, level: float = LEVEL, n_resamples: int = 9999, seed: int = RNG_SEED) -> Comparison:
     """Difference of means (averaged over strata when given as {stratum: values}), with a
-    bootstrap interval (seeds resampled within each stratum) and a two-sided permutation test
-    (labels shuffled within each stratum)."""
+    bootstrap interval (seeds resampled within each stratum; NaN when every stratum has one seed a
+    side) and a two-sided permutation test (labels shuffled within each stratum)."""
     strata = _strata(a, b)
     if not strata:
         raise ValueError("no stratum has values on both sides")
@@ -117,6 +120,8 @@ def compare(a: Sequence[float] | Mapping[str, Sequence[float]], b: Sequence[floa
     perm /= len(strata)
     alpha = 1 - level
     lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
+    if all(x.size == 1 and y.size == 1 for x, y in strata):
+        lo = hi = math.nan  # one seed a side in every stratum: no spread measured, no interval
     extreme = int(np.sum(np.abs(perm) >= abs(diff) - 1e-12))
     p = (extreme + 1) / (n_resamples + 1)
     return Comparison(diff, float(lo), float(hi), float(p), sum(x.size for x, _ in strata),
