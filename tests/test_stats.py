@@ -39,7 +39,13 @@ def test_one_seed_a_scenario_has_no_interval_rather_than_a_zero_width_one():
     c = compare({"e1": [29.7], "e3": [32.4]}, {"e1": [71.1], "e3": [72.5]})
     assert c.difference == pytest.approx(-40.75) and math.isnan(c.low) and math.isnan(c.high)
     assert 0 < c.p_value <= 1  # the permutation test still says how often chance does as well
-    assert diff_text(c).startswith("-40.8 (1 seed a side), p=")
+    assert diff_text(c).startswith("-40.8 (1 seed on a side), p=")
+    # one seed against a baseline that flies the same episode on every seed: the bootstrap would
+    # resample neither side and print a zero-width interval (+198.4 to +198.4) as if it were certain
+    one = compare({"e1": [183.7], "e2": [339.5]}, {"e1": [5.0, 5.0, 5.0], "e2": [5.0, 5.0, 5.0]})
+    assert one.difference == pytest.approx(256.6) and math.isnan(one.low) and math.isnan(one.high)
+    two = compare({"e1": [183.7, 150.2], "e2": [339.5]}, {"e1": [5.0, 5.0, 5.0], "e2": [5.0, 5.0, 5.0]})
+    assert two.low < two.difference < two.high  # a measured spread on each side: an interval again
     assert fmt((lo, hi), "ci") == "-" and avg_ci(m, (lo, hi)) == f"{m:.1f} (1 seed)"
 
 

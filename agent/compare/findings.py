@@ -68,7 +68,7 @@ def comparison_section(tables: Tables) -> list[str]:
 def diff_text(c: Any) -> str:
     """A comparison as the tables print it: difference (95% CI), p; bold when significant."""
     p = "p<0.001" if c.p_value < 0.001 else f"p={c.p_value:.3f}"
-    interval = "1 seed a side" if math.isnan(c.low) else f"{c.low:+.1f} to {c.high:+.1f}"
+    interval = "1 seed on a side" if math.isnan(c.low) else f"{c.low:+.1f} to {c.high:+.1f}"
     text = f"{c.difference:+.1f} ({interval}), {p}"
     return f"**{text}**" if c.significant else text
 

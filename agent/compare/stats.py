@@ -99,8 +99,8 @@ def _strata(a: Sequence[float] | Mapping[str, Sequence[float]],
 def compare(a: Sequence[float] | Mapping[str, Sequence[float]], b: Sequence[float] | Mapping[str, Sequence[float]],
             *, level: float = LEVEL, n_resamples: int = 9999, seed: int = RNG_SEED) -> Comparison:
     """Difference of means (averaged over strata when given as {stratum: values}), with a
-    bootstrap interval (seeds resampled within each stratum; NaN when every stratum has one seed a
-    side) and a two-sided permutation test (labels shuffled within each stratum)."""
+    bootstrap interval (seeds resampled within each stratum; NaN when a side has one seed in every
+    stratum) and a two-sided permutation test (labels shuffled within each stratum)."""
     strata = _strata(a, b)
     if not strata:
         raise ValueError("no stratum has values on both sides")
@@ -120,8 +120,10 @@ def compare(a: Sequence[float] | Mapping[str, Sequence[float]], b: Sequence[floa
     perm /= len(strata)
     alpha = 1 - level
     lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
-    if all(x.size == 1 and y.size == 1 for x, y in strata):
-        lo = hi = math.nan  # one seed a side in every stratum: no spread measured, no interval
+    if all(x.size == 1 for x, _ in strata) or all(y.size == 1 for _, y in strata):
+        # one seed in every stratum on a side: that side's spread is unmeasured, so the bootstrap
+        # would resample the other side alone (a zero-width interval against a deterministic one)
+        lo = hi = math.nan
     extreme = int(np.sum(np.abs(perm) >= abs(diff) - 1e-12))
     p = (extreme + 1) / (n_resamples + 1)
     return Comparison(diff, float(lo), float(hi), float(p), sum(x.size for x, _ in strata),
