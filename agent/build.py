@@ -8,13 +8,36 @@ from __future__ import annotations
 from typing import Any
 
 DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
-BASE_MODEL = "smollm2-135m"  # the other games' default (no tuned model for them yet), with DEFAULT_STRATEGY
+BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
-DEFAULT_STRATEGY = "compact+fewshot"  # the augmented facts in the compact style: ~6x faster than verbose on CPU
+# An untuned model's strategy when none is named, per game. pe1: the paper's prompt with its
+# hand-written replies, which flew best on board for all three small models in results/paper
+# (README, "The paper's ablations"). lbg1 and sb1: the compact facts, which no study has yet
+# ranked against the others there.
+DEFAULT_STRATEGIES = {"pe1": "augmented+fewshot"}
+DEFAULT_STRATEGY = "compact+fewshot"  # the games DEFAULT_STRATEGIES does not name
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
+# The mode a strategy flies in when none is named: "text" where results/paper found the line of
+# text flies closer than the bare call and never fails (augmented+fewshot, all three models);
+# "constrained" for every other strategy (mixed or unmeasured) and for a tuned model, which was
+# trained on bare calls.
+DEFAULT_MODES = {"augmented+fewshot": "text"}
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
+
+
+def default_strategy(game: str = "pe1") -> str:
+    """The strategy an untuned model flies on `game` when none is named."""
+    return DEFAULT_STRATEGIES.get(game, DEFAULT_STRATEGY)
+
+
+def default_mode(strategy: Any) -> str:
+    """The reply mode `strategy` (a name or a Strategy) flies in when none is named (DEFAULT_MODES)."""
+    from agent.strategies import parse
+
+    strat = parse(strategy)
+    return next((mode for name, mode in DEFAULT_MODES.items() if parse(name) == strat), "constrained")
 
 
 def default_model(game: str = "pe1", strategy: str | None = None) -> str:
@@ -31,7 +54,7 @@ def default_model(game: str = "pe1", strategy: str | None = None) -> str:
 
 
 def build_operator(*, policy: str | None = None, model: str | None = None, backend: str | None = None,
-                   strategy: str | None = None, mode: str = "constrained", threads: int | None = None,
+                   strategy: str | None = None, mode: str | None = None, threads: int | None = None,
                    n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
                    seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0,
                    policy_options: dict[str, Any] | None = None, scenario: str | None = None,
@@ -40,7 +63,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
 
     `model` None: `default_model(game, strategy)`.
     `strategy` None: the one a tuned model's models.toml entry names (what it was trained on),
-    else DEFAULT_STRATEGY. `scenario` (or `game`: pe1, lbg1, sb1) picks the KSPDG game it flies;
+    else `default_strategy(game)`. `mode` None: `default_mode(strategy)`. `scenario` (or `game`: pe1, lbg1, sb1) picks the KSPDG game it flies;
     pe1 when neither is given. `mode` "text" is constrained decoding with a line of free text (at
     most `text_chars`) before the call.
     """
@@ -56,7 +79,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     from agent.operator import LLMOperator
     from agent.strategies import parse
 
-    if mode not in MODES:
+    if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
     import backends
 
@@ -65,8 +88,10 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
 
     if strategy is None:
         entry = backends.load_registry().get(model)
-        strategy = (entry.strategy if entry else None) or DEFAULT_STRATEGY
+        strategy = (entry.strategy if entry else None) or default_strategy(game.name)
     strat = parse(strategy)  # fail on a typo before loading a model
+    if mode is None:
+        mode = default_mode(strat)
     games.check_strategy(strat, game)
 
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}

@@ -1,0 +1,74 @@
+"""What `agent run` flies when a user names no strategy or mode, and the study it rests on.
+
+The defaults come from results/paper (the README's "The paper's ablations"): an untuned model on
+pe1 flies the paper's prompt with its hand-written replies, with a line of text before the call;
+a tuned model keeps the bare call it was trained on; the other games keep the compact prompt.
+"""
+from __future__ import annotations
+
+import collections
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+
+from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("kwargs,strategy,mode", [
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3"}, "augmented+fewshot", "text"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "compact+fewshot"}, "compact+fewshot", "constrained"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "mode": "free"}, "augmented+fewshot", "free"),
+    ({"model": "smollm2-135m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
+    ({"model": DEFAULT_MODEL, "scenario": "pe1_e1_i3"}, "tuned+discrete", "constrained"),
+])
+def test_an_operator_built_without_a_strategy_or_mode_takes_the_studys_choice(kwargs, strategy, mode):
+    from agent.strategies import parse
+
+    op = build_operator(threads=1, **kwargs)
+    try:
+        assert op.strategy == parse(strategy)
+        assert op.mode == mode
+        assert op.text_chars == (160 if mode == "text" else 0)
+    finally:
+        op.backend.close()
+
+
+def test_the_default_mode_is_keyed_by_strategy_not_by_how_it_is_spelled():
+    assert default_mode("augmented+fewshot") == default_mode("fewshot+augmented") == "text"
+    assert default_mode("compact+fewshot") == default_mode("cot") == default_mode("tuned+discrete") == "constrained"
+    assert default_strategy("pe1") == "augmented+fewshot"
+    assert default_strategy("lbg1") == default_strategy("sb1") == "compact+fewshot"
+
+
+def _paper_cells() -> dict[tuple[str, str, str], list[dict]]:
+    cells: dict[tuple[str, str, str], list[dict]] = collections.defaultdict(list)
+    for line in (ROOT / "results/paper/results.jsonl").read_text().splitlines():
+        record = json.loads(line)
+        job = record["job"]
+        if record["status"] == "ok" and not job.get("policy"):
+            cells[(job["model"], job["strategy"], job["mode"])].append(record["result"])
+    return cells
+
+
+def test_the_committed_study_still_supports_the_default_mode():
+    """If a rerun of results/paper moves these, the defaults must be revisited: for the untuned
+    default model, the default pair ends closest of the cells whose replies never failed; on the
+    default strategy every model flew closer with the line of text than with the bare call, and no
+    text reply failed, while free replies (no grammar) did fail."""
+    cells = _paper_cells()
+    strategy = default_strategy("pe1")
+    failures = lambda rs: sum(r["failures"] for r in rs)  # noqa: E731
+    mean = lambda rs: statistics.mean(r["closest_approach"] for r in rs)  # noqa: E731
+    sound = {k: v for k, v in cells.items() if k[0] == BASE_MODEL and failures(v) == 0}
+    assert min(sound, key=lambda k: mean(sound[k])) == (BASE_MODEL, strategy, default_mode(strategy))
+    models = sorted({m for m, s, mode in cells if s == strategy and mode == "text"})
+    assert set(models) >= {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b"}
+    for model in models:
+        text, bare = cells[(model, strategy, "text")], cells[(model, strategy, "constrained")]
+        assert mean(text) < mean(bare), model
+        assert failures(text) == 0, model
+    assert any(failures(cells[(m, strategy, "free")]) > 0 for m in models)
