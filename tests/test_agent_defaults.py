@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("kwargs,strategy,mode", [
     ({"model": "smollm2-135m", "scenario": "pe1_e1_i3"}, "augmented+fewshot", "text"),
-    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "compact+fewshot"}, "compact+fewshot", "constrained"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "compact+fewshot"},
+     "compact+fewshot", "constrained"),
     ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "mode": "free"}, "augmented+fewshot", "free"),
     ({"model": "smollm2-135m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
     ({"model": DEFAULT_MODEL, "scenario": "pe1_e1_i3"}, "tuned+discrete", "constrained"),
@@ -54,7 +55,7 @@ def _paper_cells() -> dict[tuple[str, str, str], list[dict]]:
     return cells
 
 
-def test_the_committed_study_still_supports_the_default_mode():
+def test_the_committed_study_still_supports_the_defaults():
     """If a rerun of results/paper moves these, the defaults must be revisited: for the untuned
     default model, the default pair ends closest of the cells whose replies never failed; on the
     default strategy every model flew closer with the line of text than with the bare call, and no

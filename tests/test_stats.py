@@ -45,7 +45,7 @@ def test_one_seed_a_scenario_has_no_interval_rather_than_a_zero_width_one():
     one = compare({"e1": [183.7], "e2": [339.5]}, {"e1": [5.0, 5.0, 5.0], "e2": [5.0, 5.0, 5.0]})
     assert one.difference == pytest.approx(256.6) and math.isnan(one.low) and math.isnan(one.high)
     two = compare({"e1": [183.7, 150.2], "e2": [339.5]}, {"e1": [5.0, 5.0, 5.0], "e2": [5.0, 5.0, 5.0]})
-    assert two.low < two.difference < two.high  # a measured spread on each side: an interval again
+    assert two.low < two.difference < two.high  # more than one seed somewhere on each side: an interval again
     assert fmt((lo, hi), "ci") == "-" and avg_ci(m, (lo, hi)) == f"{m:.1f} (1 seed)"
 
 
