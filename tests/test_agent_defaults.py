@@ -6,14 +6,12 @@ a tuned model keeps the bare call it was trained on; the other games keep the co
 """
 from __future__ import annotations
 
-import collections
-import json
-import statistics
 from pathlib import Path
 
 import pytest
 
 from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
+from agent.compare.cells import overall
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,14 +43,15 @@ def test_the_default_mode_is_keyed_by_strategy_not_by_how_it_is_spelled():
     assert default_strategy("lbg1") == default_strategy("sb1") == "compact+fewshot"
 
 
-def _paper_cells() -> dict[tuple[str, str, str], list[dict]]:
-    cells: dict[tuple[str, str, str], list[dict]] = collections.defaultdict(list)
-    for line in (ROOT / "results/paper/results.jsonl").read_text().splitlines():
-        record = json.loads(line)
-        job = record["job"]
-        if record["status"] == "ok" and not job.get("policy"):
-            cells[(job["model"], job["strategy"], job["mode"])].append(record["result"])
-    return cells
+def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
+    """(model, strategy, mode) -> {scenario: row}, read and aggregated as the report does."""
+    from agent.compare.cells import cells_of, name
+    from agent.compare.report import aggregate
+    from agent.compare.store import ResultStore
+
+    records = list(ResultStore(ROOT / "results/paper/results.jsonl").records().values())
+    return {(name(subject), strategy, mode): cell
+            for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
 
 
 def test_the_committed_study_still_supports_the_defaults():
@@ -62,14 +61,13 @@ def test_the_committed_study_still_supports_the_defaults():
     text reply failed, while free replies (no grammar) did fail."""
     cells = _paper_cells()
     strategy = default_strategy("pe1")
-    failures = lambda rs: sum(r["failures"] for r in rs)  # noqa: E731
-    mean = lambda rs: statistics.mean(r["closest_approach"] for r in rs)  # noqa: E731
+    failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
     sound = {k: v for k, v in cells.items() if k[0] == BASE_MODEL and failures(v) == 0}
-    assert min(sound, key=lambda k: mean(sound[k])) == (BASE_MODEL, strategy, default_mode(strategy))
+    assert min(sound, key=lambda k: overall(sound[k])) == (BASE_MODEL, strategy, default_mode(strategy))
     models = sorted({m for m, s, mode in cells if s == strategy and mode == "text"})
     assert set(models) >= {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b"}
     for model in models:
         text, bare = cells[(model, strategy, "text")], cells[(model, strategy, "constrained")]
-        assert mean(text) < mean(bare), model
+        assert overall(text) < overall(bare), model
         assert failures(text) == 0, model
     assert any(failures(cells[(m, strategy, "free")]) > 0 for m in models)
