@@ -56,13 +56,14 @@ def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
 
 def test_the_committed_study_still_supports_the_defaults():
     """If a rerun of results/paper moves these, the defaults must be revisited: for the untuned
-    default model, the default pair ends closest of the cells whose replies never failed; on the
-    default strategy every model flew closer with the line of text than with the bare call, and no
-    text reply failed, while free replies (no grammar) did fail."""
+    default model, the default pair ends closest of the cells that flew every scenario and whose
+    replies never failed; on the default strategy every model flew closer with the line of text
+    than with the bare call, and no text reply failed, while free replies (no grammar) did fail."""
     cells = _paper_cells()
     strategy = default_strategy("pe1")
     failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
-    sound = {k: v for k, v in cells.items() if k[0] == BASE_MODEL and failures(v) == 0}
+    scenarios = max(len(cell) for cell in cells.values())  # a cell flown part-way does not compete
+    sound = {k: v for k, v in cells.items() if k[0] == BASE_MODEL and failures(v) == 0 and len(v) == scenarios}
     assert min(sound, key=lambda k: overall(sound[k])) == (BASE_MODEL, strategy, default_mode(strategy))
     models = sorted({m for m, s, mode in cells if s == strategy and mode == "text"})
     assert set(models) >= {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b"}
