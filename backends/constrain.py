@@ -30,6 +30,7 @@ class TokenConstraint:
         self._by_first = {c: np.array(ids, dtype=np.int64) for c, ids in by_first.items()}
         self._allowed: dict[State, np.ndarray] = {}
         self._next: dict[tuple[State, int], State | None] = {}
+        self._covering: dict[tuple[State, str], np.ndarray] = {}
         self._text_tables: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def _text_table(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -74,6 +75,16 @@ class TokenConstraint:
             raise RuntimeError(f"no token of this vocabulary continues the grammar at state {state}")
         self._allowed[state] = ids
         return ids
+
+    def covering(self, state: State, prefix: str) -> np.ndarray:
+        """Allowed token ids from `state` whose text starts with `prefix` (token healing: the
+        choice that replaces a forced run's last token may extend it, never split it)."""
+        key = (state, prefix)
+        hit = self._covering.get(key)
+        if hit is None:
+            hit = self._covering[key] = np.array(
+                [i for i in self.allowed(state) if (self.texts[int(i)] or "").startswith(prefix)], dtype=np.int64)
+        return hit
 
     def advance(self, state: State, token: int) -> State:
         key = (state, token)

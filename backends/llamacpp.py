@@ -167,26 +167,51 @@ class LlamaCppBackend(Backend):
         self.token_texts()
         return greedy_tokenize(text, self._lookup or {})
 
+    def _forced_run(self, prog: Any, tc: TokenConstraint, state: Any, forced: str) -> tuple[list[int], str]:
+        """The tokens to append for text the grammar forces, and the text they spell.
+
+        The run's last token is left to the model when a choice follows (token healing): the
+        tokenizers merge a forced piece with the choice after it (` [-` and ` -` are single tokens
+        in SmolLM2, Gemma 3 and Qwen2.5, and `[-0.54, -0.84` is never tokenised as ` [`, `-`), so
+        forcing ` [` or ` ` and asking for a lone `-` next made every constrained call positive
+        (139 of 139 negative components the line named were written positive). Left open, the
+        choice offers ` [` and ` [-` alike, and only tokens that start with the text it replaces
+        (it may extend the run, never split it). A run that ends the reply, or that no token extends, is
+        forced whole.
+        """
+        toks = self._forced_tokens(forced)
+        if not toks or prog.is_final(prog.walk(state, forced)):
+            return toks, forced
+        done = forced[:len(forced) - len(self._piece(toks[-1]))]
+        if len(tc.covering(prog.walk(state, done), forced[len(done):])) <= 1:
+            return toks, forced  # no token extends the run: nothing to choose
+        return toks[:-1], done
+
     def reply_tokens(self, text: str, fmt: ActionFormat) -> list[int]:
         """The tokens the constrained decoder emits when its reply is `text` (what a fine-tune trains on).
 
         The same walk as `_constrained_loop`: text the grammar forces is tokenised as it is appended
-        there, and at each real choice the allowed token spelling the longest next piece of `text`
-        is taken. Raises ValueError when the grammar cannot produce `text`.
+        there (its last token left to the choice that follows, see `_forced_run`), and at each real
+        choice the allowed token spelling the longest next piece of `text` is taken, so `[-0.5`
+        comes out as the tokenizer writes it (` [-`, `0`, ...). Raises ValueError when the grammar
+        cannot produce `text`.
         """
         prog, tc = fmt.program, self._constraint(fmt)
         state, pos, out = prog.initial, 0, []
         while True:
-            forced = prog.forced(state)
+            forced, heal = prog.forced(state), ""
             if forced:
                 if not text.startswith(forced, pos):
                     raise ValueError(f"{text!r} is not a {fmt.name} reply: expected {forced!r} at character {pos}")
-                out.extend(self._forced_tokens(forced))
-                pos += len(forced)
-                state = prog.walk(state, forced)
+                toks, done = self._forced_run(prog, tc, state, forced)
+                heal = forced[len(done):]
+                out.extend(toks)
+                pos += len(done)
+                state = prog.walk(state, done)
             if prog.is_final(state):
                 break
-            best = max((int(t) for t in tc.allowed(state) if text.startswith(tc.texts[t], pos)),
+            ids = tc.covering(state, heal) if heal else tc.allowed(state)
+            best = max((int(t) for t in ids if text.startswith(tc.texts[t], pos)),
                        key=lambda t: len(tc.texts[t]), default=None)
             if best is None:
                 raise ValueError(f"{text!r} is not a {fmt.name} reply: the grammar cannot continue at character {pos}")
@@ -253,24 +278,30 @@ class LlamaCppBackend(Backend):
                           rng: np.random.Generator) -> tuple[str, int, int, bool]:
         prog, tc = fmt.program, self._constraint(fmt)
         state, parts, n_gen, n_forced = prog.initial, [], 0, 0
+        heal = ""  # the forced text left to the next choice, which must start with it
 
         def force(state):
-            nonlocal n_forced
+            nonlocal n_forced, heal
             s = prog.forced(state)
             if not s:
                 return state
-            toks = self._forced_tokens(s)
+            toks, done = self._forced_run(prog, tc, state, s)
+            heal = s[len(done):]
+            if not done:
+                return state
             batch.extend(toks)
             n_forced += len(toks)
-            parts.append(s)
-            return prog.walk(state, s)
+            parts.append(done)
+            return prog.walk(state, done)
 
         state = force(state)
         while not prog.is_final(state):
             if n_gen >= max_tokens:
                 return "".join(parts), n_gen, n_forced, True
             self.llm.eval(batch)
-            tok = self._choose(self._logits(), tc.allowed(state), temperature, rng)
+            ids = tc.covering(state, heal) if heal else tc.allowed(state)
+            heal = ""
+            tok = self._choose(self._logits(), ids, temperature, rng)
             batch = [tok]
             n_gen += 1
             parts.append(tc.texts[tok] or "")

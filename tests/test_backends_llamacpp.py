@@ -100,3 +100,44 @@ def test_describe_and_token_counting(model):
     assert info["sha256"] == "b179c9523d0e6a0f98a330c7562b682750a6f8c8c15e5bc70ea373728110db53"
     assert model.count_tokens("0.75") == 4  # SmolLM2 spells numbers digit by digit
     assert model.context_length == 2048
+
+
+def _copy_prompt(throttle: str) -> list[dict[str, str]]:
+    """A conversation whose answer is to copy a throttle, shown twice with negatives."""
+    ask = "Apply the throttle {}. Reply with the call only."
+    return [{"role": "system", "content": "You fly a spacecraft. You answer with one function call."},
+            {"role": "user", "content": ask.format("[-0.31, 0.72, -0.05]")},
+            {"role": "assistant", "content": '{"throttle": [-0.31, 0.72, -0.05]}'},
+            {"role": "user", "content": ask.format("[0.2, -0.9, 0.1]")},
+            {"role": "assistant", "content": '{"throttle": [0.2, -0.9, 0.1]}'},
+            {"role": "user", "content": ask.format(throttle)}]
+
+
+@pytest.mark.parametrize("throttle, expected", [
+    ("[-0.54, 0.84, 0.0]", (-0.54, 0.84, 0.0)),
+    ("[0.66, -0.12, -0.4]", (0.66, -0.12, -0.4)),
+    ("[-0.88, -0.48, 0.0]", (-0.88, -0.48, 0.0)),
+    ("[-1, 0.5, -0.25]", (-1.0, 0.5, -0.25)),
+])
+def test_a_constrained_call_can_write_the_minus_signs_it_is_asked_to_copy(model, throttle, expected):
+    """Forcing ` [` or `, ` and asking for a lone `-` next (a split the tokenizer never makes:
+    ` [-` and ` -` are its tokens) once turned every negative component positive; the forced
+    run's last token is now left to the model, and llama.cpp's own GBNF sampler agrees."""
+    fmt = action_format("apply_throttle")
+    d = model.decide(_copy_prompt(throttle), fmt, max_tokens=48)
+    assert d.action is not None, (d.text, d.error)
+    assert tuple(d.action.throttle) == pytest.approx(expected), d.text
+    gbnf = backends.load(MODEL, impl="baseline", n_ctx=2048)
+    try:
+        assert gbnf.decide(_copy_prompt(throttle), fmt, max_tokens=48).text == d.text
+    finally:
+        gbnf.close()
+
+
+def test_reply_tokens_spell_a_reply_as_the_tokenizer_does(model):
+    """What a fine-tune is trained on is the tokenizer's own spelling of the reply, ` [-` included,
+    so a tuned model learns the tokens the healed decoder offers it."""
+    fmt = action_format("apply_throttle")
+    for text in ('{"throttle": [-0.54, -0.84, 0.0]}', '{"throttle": [0.5, 1.0, -1]}'):
+        natural = model.llm.tokenize(text.encode(), add_bos=False, special=False)
+        assert model.reply_tokens(text, fmt) == natural
