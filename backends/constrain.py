@@ -31,6 +31,7 @@ class TokenConstraint:
         self._allowed: dict[State, np.ndarray] = {}
         self._next: dict[tuple[State, int], State | None] = {}
         self._covering: dict[tuple[State, str], np.ndarray] = {}
+        self._text_allowed: dict[tuple[int, int], np.ndarray] = {}
         self._text_tables: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def _text_table(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -64,9 +65,15 @@ class TokenConstraint:
         k, sub = state
         piece = self.program.pieces[k] if k < len(self.program.pieces) else None
         if isinstance(piece, Text):
-            room = piece.max_chars - sub
+            # Every position with room for the longest token allows the same tokens: they share one
+            # array, so a long line costs no more memory than a short one (one array per position
+            # was 1.1 MB each on Gemma's 262k vocabulary, 290 MB for a 256-character line).
             pure, pure_len, exits, exit_len = self._text_table(k)
-            ids = np.concatenate([pure[pure_len <= room], exits[exit_len <= room]])
+            longest = max(int(pure_len.max(initial=0)), int(exit_len.max(initial=0)))
+            room = min(piece.max_chars - sub, longest)
+            ids = self._text_allowed.get((k, room))
+            if ids is None:
+                ids = self._text_allowed[(k, room)] = np.concatenate([pure[pure_len <= room], exits[exit_len <= room]])
         else:
             cands = [self._by_first[c] for c in self.program.next_chars(state) if c in self._by_first]
             ids_list = [int(i) for arr in cands for i in arr if self.program.walk(state, self.texts[int(i)]) is not None]

@@ -141,3 +141,20 @@ def test_reply_tokens_spell_a_reply_as_the_tokenizer_does(model):
     for text in ('{"throttle": [-0.54, -0.84, 0.0]}', '{"throttle": [0.5, 1.0, -1]}'):
         natural = model.llm.tokenize(text.encode(), add_bos=False, special=False)
         assert model.reply_tokens(text, fmt) == natural
+
+
+def test_a_longer_line_of_text_costs_no_more_token_table_memory(model):
+    """Gemma 3 270M ran out of its 2 GiB at a 256-character line: the decoder kept one array of
+    allowed tokens per position of the line (1.1 MB each on Gemma's vocabulary). Positions with
+    room for every token now share one array, so doubling the line costs nothing."""
+    from backends.constrain import TokenConstraint
+
+    def table_bytes(chars: int) -> int:
+        fmt = action_format("apply_throttle", preamble_max_chars=chars)
+        tc, state = TokenConstraint(fmt.program, model.token_texts()), fmt.program.initial
+        for _ in range(chars):  # every position of the line asked for, as a reply that long does
+            tc.allowed(state)
+            state = fmt.program.walk(state, "a")
+        return sum({id(a): a.nbytes for a in tc._allowed.values()}.values())
+
+    assert table_bytes(512) == table_bytes(256)
