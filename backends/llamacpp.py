@@ -173,11 +173,11 @@ class LlamaCppBackend(Backend):
         The run's last token is left to the model when a choice follows (token healing): the
         tokenizers merge a forced piece with the choice after it (` [-` and ` -` are single tokens
         in SmolLM2, Gemma 3 and Qwen2.5, and `[-0.54, -0.84` is never tokenised as ` [`, `-`), so
-        forcing ` [` or ` ` and asking for a lone `-` next made every constrained call positive
-        (139 of 139 negative components the line named were written positive). Left open, the
-        choice offers ` [` and ` [-` alike, and only tokens that start with the text it replaces
-        (it may extend the run, never split it). A run that ends the reply, or that no token extends, is
-        forced whole.
+        forcing ` [` or ` ` and asking for a lone `-` next kept constrained calls positive (in one
+        SmolLM2 flight, all 282 negative components its lines named). Left open, the choice offers
+        ` [` and ` [-` alike, and only tokens that start with the text it replaces (it may extend
+        the run, never split it). A run that ends the reply, or that no token extends, is forced
+        whole.
         """
         toks = self._forced_tokens(forced)
         if not toks or prog.is_final(prog.walk(state, forced)):
