@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -44,6 +45,11 @@ def cluster(tmp_path_factory):
     temp = Path(f"/tmp/lso-ray-{os.getpid()}")  # short: Ray's socket paths must fit in 107 bytes
     log = tmp_path_factory.mktemp("ray") / "head.log"
     port = _free_port()
+    # Ray 2.61 starts clusters with token authentication on: the head, its workers, this driver and
+    # the `agent compare` processes the tests start all read the token from the environment (a
+    # secret: never written to a file), as a user's cluster would from `ray get-auth-token`.
+    saved_token = os.environ.get("RAY_AUTH_TOKEN")
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     head = subprocess.Popen([RAY, "start", "--head", "--block", "--port", str(port), "--node-ip-address", "127.0.0.1",
                              "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
@@ -65,6 +71,10 @@ def cluster(tmp_path_factory):
         os.killpg(head.pid, signal.SIGKILL)
         head.wait()
     shutil.rmtree(temp, ignore_errors=True)
+    if saved_token is None:
+        os.environ.pop("RAY_AUTH_TOKEN", None)
+    else:
+        os.environ["RAY_AUTH_TOKEN"] = saved_token
 
 
 def _records(path: Path) -> list[dict]:
