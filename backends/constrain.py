@@ -67,7 +67,8 @@ class TokenConstraint:
         if isinstance(piece, Text):
             # Every position with room for the longest token allows the same tokens: they share one
             # array, so a long line costs no more memory than a short one (one array per position
-            # was 1.1 MB each on Gemma's 262k vocabulary, 290 MB for a 256-character line).
+            # was 1.1 MB each on Gemma's 262k vocabulary: 257 of them, about 290 MB computed, for a
+            # 256-character line, which ran Gemma out of its 2 GiB).
             pure, pure_len, exits, exit_len = self._text_table(k)
             longest = max(int(pure_len.max(initial=0)), int(exit_len.max(initial=0)))
             room = min(piece.max_chars - sub, longest)
