@@ -11,18 +11,18 @@ DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flie
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
 # An untuned model's strategy when none is named, per game. pe1: the paper's prompt with its
-# hand-written replies, the closest of the never-failing cells for SmolLM2-135M (BASE_MODEL) and
-# Qwen2.5-Coder-0.5B in results/paper (README, "The paper's ablations"; Gemma 3 270M flies
-# compact+fewshot text closer). lbg1 and sb1: the compact facts, which no study has yet ranked
-# against the others there.
+# hand-written replies, on which every model flew its closest cell in results/paper (README, "The
+# paper's ablations": 3 seeds, SmolLM2-135M (BASE_MODEL) 92.5 m and Gemma 3 270M 44.2 m in text
+# mode, Qwen2.5-Coder-0.5B 77.3 m with the bare call). lbg1 and sb1: the compact facts, which no
+# study has yet ranked against the others there.
 DEFAULT_STRATEGIES = {"pe1": "augmented+fewshot"}
 DEFAULT_STRATEGY = "compact+fewshot"  # the games DEFAULT_STRATEGIES does not name
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
 # The mode a strategy flies in when none is named: "text" where results/paper found the line of
-# text flies closer than the bare call and never fails (augmented+fewshot: closer on average for
-# all three models, significantly for SmolLM2 and Qwen);
+# text flies closer than the bare call and never fails (augmented+fewshot, 3 seeds: 132.0 m closer
+# for SmolLM2 and 65.5 m for Gemma, p < 0.001; Qwen's bare call 15.9 m closer, p = 0.54);
 # "constrained" for every other strategy (mixed or unmeasured) and for a tuned model, which was
 # trained on bare calls.
 DEFAULT_MODES = {"augmented+fewshot": "text"}

@@ -12,6 +12,7 @@ import pytest
 
 from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
 from agent.compare.cells import overall
+from agent.compare.stats import compare
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,11 +55,18 @@ def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
             for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
 
 
+def _by_scenario(cell: dict[str, dict]) -> dict[str, list[float]]:
+    """{scenario: closest approaches in seed order}, as the report's tests take them."""
+    return {sc: [v for _, v in sorted(zip(row["seeds"], row["values"]))] for sc, row in sorted(cell.items())}
+
+
 def test_the_committed_study_still_supports_the_defaults():
     """If a rerun of results/paper moves these, the defaults must be revisited: for the untuned
     default model, the default pair ends closest of the cells that flew every scenario and whose
-    replies never failed; on the default strategy every model flew closer with the line of text
-    than with the bare call, and no text reply failed, while free replies (no grammar) did fail."""
+    replies never failed; on the default strategy no text reply failed, while free replies (no
+    grammar) did fail, and the line of text flew closer than the bare call for SmolLM2 and Gemma,
+    significantly, and for no model was it significantly farther (Qwen's bare call is 15.9 m
+    closer at 3 seeds, p = 0.54)."""
     cells = _paper_cells()
     strategy = default_strategy("pe1")
     failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
@@ -69,6 +77,10 @@ def test_the_committed_study_still_supports_the_defaults():
     assert set(models) >= {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b"}
     for model in models:
         text, bare = cells[(model, strategy, "text")], cells[(model, strategy, "constrained")]
-        assert overall(text) < overall(bare), model
         assert failures(text) == 0, model
+        test = compare(_by_scenario(text), _by_scenario(bare))
+        if model in ("smollm2-135m", "gemma3-270m"):
+            assert test.difference < 0 and test.p_value < 0.05, (model, test)
+        else:
+            assert test.difference < 0 or test.p_value > 0.05, (model, test)
     assert any(failures(cells[(m, strategy, "free")]) > 0 for m in models)
