@@ -56,8 +56,8 @@ def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
 
 
 def _by_scenario(cell: dict[str, dict]) -> dict[str, list[float]]:
-    """{scenario: closest approaches in seed order}, as the report's tests take them."""
-    return {sc: [v for _, v in sorted(zip(row["seeds"], row["values"]))] for sc, row in sorted(cell.items())}
+    """{scenario: closest approaches}, as the report's tests (agent.compare.findings) take them."""
+    return {sc: row["values"] for sc, row in cell.items()}
 
 
 def test_the_committed_study_still_supports_the_defaults():
