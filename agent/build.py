@@ -10,13 +10,13 @@ from typing import Any
 DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
-# An untuned model's strategy when none is named, per game. pe1: the paper's prompt with its
-# hand-written replies, on which every model flew its closest cell in results/paper (README, "The
-# paper's ablations": 3 seeds, SmolLM2-135M (BASE_MODEL) 92.5 m and Gemma 3 270M 44.2 m in text
-# mode, Qwen2.5-Coder-0.5B 77.3 m with the bare call). lbg1 and sb1: the compact facts, which no
-# study has yet ranked against the others there.
-DEFAULT_STRATEGIES = {"pe1": "augmented+fewshot"}
-DEFAULT_STRATEGY = "compact+fewshot"  # the games DEFAULT_STRATEGIES does not name
+# An untuned model's strategy when none is named, on every game. pe1: results/paper (README, "The
+# paper's ablations", 3 seeds, the decoder fixed) found the compact facts with the hand-written
+# replies closest, or level with the closest, for each model, at a fifth of the paper's prompt's
+# tokens: Qwen2.5-Coder-0.5B 19.3 m (58.0 m closer than on the paper's prompt, p = 0.001),
+# Gemma 3 270M 41.1 m in text mode (3.1 m closer, p = 0.72), SmolLM2-135M (BASE_MODEL) 86.6 m
+# (6.0 m closer, p = 0.87). lbg1 and sb1: no study has ranked the strategies there.
+DEFAULT_STRATEGY = "compact+fewshot"
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
@@ -26,19 +26,28 @@ MODES = ("constrained", "text", "free")
 # "constrained" for every other strategy (mixed or unmeasured) and for a tuned model, which was
 # trained on bare calls.
 DEFAULT_MODES = {"augmented+fewshot": "text"}
+# Where one model's measured mode differs from its strategy's, per (game, model, strategy): on
+# pe1's compact prompt Gemma 3 270M flies 88.4 m closer with the line (p = 0.002), while for
+# SmolLM2 the line is 125.8 m farther (p = 0.14) and for Qwen 3.6 m farther (p = 0.63).
+MODEL_MODES = {("pe1", "gemma3-270m", "compact+fewshot"): "text"}
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
 
 
 def default_strategy(game: str = "pe1") -> str:
-    """The strategy an untuned model flies on `game` when none is named."""
-    return DEFAULT_STRATEGIES.get(game, DEFAULT_STRATEGY)
+    """The strategy an untuned model flies on `game` when none is named: DEFAULT_STRATEGY on every
+    game today (a game whose study ranks another first would name it here)."""
+    return DEFAULT_STRATEGY
 
 
-def default_mode(strategy: Any) -> str:
-    """The reply mode `strategy` (a name or a Strategy) flies in when none is named (DEFAULT_MODES)."""
+def default_mode(strategy: Any, model: str | None = None, game: str = "pe1") -> str:
+    """The reply mode `strategy` (a name or a Strategy) flies in when none is named: MODEL_MODES
+    for `model` on `game` where a study measured it, else DEFAULT_MODES, else constrained."""
     from agent.strategies import parse
 
     strat = parse(strategy)
+    for (where, who, name), mode in MODEL_MODES.items():
+        if where == game and who == model and parse(name) == strat:
+            return mode
     return next((mode for name, mode in DEFAULT_MODES.items() if parse(name) == strat), "constrained")
 
 
@@ -65,7 +74,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
 
     `model` None: `default_model(game, strategy)`.
     `strategy` None: the one a tuned model's models.toml entry names (what it was trained on),
-    else `default_strategy(game)`. `mode` None: `default_mode(strategy)`. `scenario` (or `game`:
+    else `default_strategy(game)`. `mode` None: `default_mode(strategy, model, game)`. `scenario` (or `game`:
     pe1, lbg1, sb1) picks the KSPDG game it flies; pe1 when neither is given. `mode` "text" is
     constrained decoding with a line of free text (at most `text_chars`) before the call.
     """
@@ -93,7 +102,7 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
         strategy = (entry.strategy if entry else None) or default_strategy(game.name)
     strat = parse(strategy)  # fail on a typo before loading a model
     if mode is None:
-        mode = default_mode(strat)
+        mode = default_mode(strat, model, game.name)
     games.check_strategy(strat, game)
 
     overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}

@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGIES, DEFAULT_STRATEGY,
-                         DEFAULT_TEXT_CHARS, MODES, build_operator)
+from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGY,
+                         DEFAULT_TEXT_CHARS, MODEL_MODES, MODES, build_operator)
 from agent.policies import POLICIES
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
@@ -51,11 +51,13 @@ def _parser() -> argparse.ArgumentParser:
                      help="pe1_e{1..4}_i{1..4}, lbg1_lg{0,1,2}_i{1,2} or sb1_e1_i{1..5} (default %(default)s)")
     run.add_argument("--strategy", help=f"parts joined with +: baseline, augmented, compact, fewshot, cot, finetuned, "
                                         f"reasoning, tuned (default: the one a tuned model was trained for, else "
-                                        f"{DEFAULT_STRATEGIES['pe1']} on pe1 and {DEFAULT_STRATEGY} on the other games)")
+                                        f"{DEFAULT_STRATEGY})")
     run.add_argument("--mode", choices=list(MODES), default=None,
                      help="constrained: the grammar writes the call only; text: a line of free text, then the call "
                           "(still valid); free: free text and the tolerant parser (default: "
-                          + ", ".join(f"{m} with {s}" for s, m in DEFAULT_MODES.items()) + ", else constrained)")
+                          + ", ".join(f"{m} with {s}" for s, m in DEFAULT_MODES.items())
+                          + ", ".join(f", {m} for {who} with {s} on {g}" for (g, who, s), m in MODEL_MODES.items())
+                          + ", else constrained)")
     run.add_argument("--text-chars", type=int, default=DEFAULT_TEXT_CHARS,
                      help="--mode text: longest line of text before the call (default %(default)s)")
     run.add_argument("--episodes", type=int, default=1, help="episodes to fly (default %(default)s)")

@@ -1,8 +1,9 @@
 """What `agent run` flies when a user names no strategy or mode, and the study it rests on.
 
-The defaults come from results/paper (the README's "The paper's ablations"): an untuned model on
-pe1 flies the paper's prompt with its hand-written replies, with a line of text before the call;
-a tuned model keeps the bare call it was trained on; the other games keep the compact prompt.
+The defaults come from results/paper (the README's "The paper's ablations"): an untuned model flies
+the compact facts with the hand-written replies, with the bare call, except Gemma 3 270M on pe1,
+which writes a line of text first; the paper's own prompt, when named, keeps that line; a tuned
+model keeps the bare call it was trained on.
 """
 from __future__ import annotations
 
@@ -18,10 +19,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("kwargs,strategy,mode", [
-    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3"}, "augmented+fewshot", "text"),
-    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "compact+fewshot"},
-     "compact+fewshot", "constrained"),
-    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "mode": "free"}, "augmented+fewshot", "free"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3"}, "compact+fewshot", "constrained"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "augmented+fewshot"},
+     "augmented+fewshot", "text"),
+    ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "mode": "free"}, "compact+fewshot", "free"),
+    ({"model": "gemma3-270m", "scenario": "pe1_e1_i3"}, "compact+fewshot", "text"),
+    ({"model": "gemma3-270m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
     ({"model": "smollm2-135m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
     ({"model": DEFAULT_MODEL, "scenario": "pe1_e1_i3"}, "tuned+discrete", "constrained"),
 ])
@@ -40,8 +43,9 @@ def test_an_operator_built_without_a_strategy_or_mode_takes_the_studys_choice(kw
 def test_the_default_mode_is_keyed_by_strategy_not_by_how_it_is_spelled():
     assert default_mode("augmented+fewshot") == default_mode("fewshot+augmented") == "text"
     assert default_mode("compact+fewshot") == default_mode("cot") == default_mode("tuned+discrete") == "constrained"
-    assert default_strategy("pe1") == "augmented+fewshot"
-    assert default_strategy("lbg1") == default_strategy("sb1") == "compact+fewshot"
+    assert default_mode("compact+fewshot", "gemma3-270m") == default_mode("fewshot+compact", "gemma3-270m") == "text"
+    assert default_mode("compact+fewshot", "gemma3-270m", "sb1") == "constrained"  # measured on pe1 only
+    assert default_strategy("pe1") == default_strategy("lbg1") == default_strategy("sb1") == "compact+fewshot"
 
 
 def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
@@ -61,26 +65,40 @@ def _by_scenario(cell: dict[str, dict]) -> dict[str, list[float]]:
 
 
 def test_the_committed_study_still_supports_the_defaults():
-    """If a rerun of results/paper moves these, the defaults must be revisited: for the untuned
-    default model, the default pair ends closest of the cells that flew every scenario and whose
-    replies never failed; on the default strategy no text reply failed, while free replies (no
-    grammar) did fail, and the line of text flew closer than the bare call for SmolLM2 and Gemma,
-    significantly, and for no model was it significantly farther (Qwen's bare call is 15.9 m
-    closer at 3 seeds, p = 0.54)."""
+    """If a rerun of results/paper moves these, the defaults must be revisited. For each untuned
+    model the default pair ends closest of the cells flown to every scenario at the screen's 3 seeds
+    whose replies never failed; a mode a model is given on its own (MODEL_MODES) flies
+    significantly closer than the strategy's default there; on the paper's prompt, where the line
+    of text is the default, it is significantly closer than the bare call for SmolLM2 and Gemma and
+    for no model significantly farther (Qwen's bare call is 15.9 m closer, p = 0.54); and free
+    replies (no grammar) did fail where the grammar's never did."""
+    from agent.build import MODEL_MODES
+
     cells = _paper_cells()
-    strategy = default_strategy("pe1")
     failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
-    scenarios = max(len(cell) for cell in cells.values())  # a cell flown part-way does not compete
-    sound = {k: v for k, v in cells.items() if k[0] == BASE_MODEL and failures(v) == 0 and len(v) == scenarios}
-    assert min(sound, key=lambda k: overall(sound[k])) == (BASE_MODEL, strategy, default_mode(strategy))
-    models = sorted({m for m, s, mode in cells if s == strategy and mode == "text"})
-    assert set(models) >= {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b"}
+    scenarios = max(len(cell) for cell in cells.values())
+    screened = {k: v for k, v in cells.items()
+                if len(v) == scenarios and min(len(row["values"]) for row in v.values()) >= 3}
+    models = ("smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b")
+    assert BASE_MODEL in models
+    strategy = default_strategy("pe1")
     for model in models:
-        text, bare = cells[(model, strategy, "text")], cells[(model, strategy, "constrained")]
+        sound = {k: v for k, v in screened.items() if k[0] == model and failures(v) == 0}
+        assert min(sound, key=lambda k: overall(sound[k])) == (model, strategy, default_mode(strategy, model)), model
+    for (game, model, named), mode in MODEL_MODES.items():
+        assert game == "pe1"
+        own, usual = cells[(model, named, mode)], cells[(model, named, default_mode(named))]
+        test = compare(_by_scenario(own), _by_scenario(usual))
+        assert test.difference < 0 and test.p_value < 0.05, (model, test)
+    paper = "augmented+fewshot"
+    assert default_mode(paper) == "text"
+    for model in models:
+        text, bare = cells[(model, paper, "text")], cells[(model, paper, "constrained")]
         assert failures(text) == 0, model
         test = compare(_by_scenario(text), _by_scenario(bare))
         if model in ("smollm2-135m", "gemma3-270m"):
             assert test.difference < 0 and test.p_value < 0.05, (model, test)
         else:
             assert test.difference < 0 or test.p_value > 0.05, (model, test)
-    assert any(failures(cells[(m, strategy, "free")]) > 0 for m in models)
+    assert any(failures(cells[(m, paper, "free")]) > 0 for m in models)
+    assert all(failures(cells[(m, s, mode)]) == 0 for m, s, mode in screened if mode != "free")
