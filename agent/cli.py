@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="constrained: the grammar writes the call only; text: a line of free text, then the call "
                           "(still valid); free: free text and the tolerant parser (default: "
                           + ", ".join(f"{m} with {s}" for s, m in DEFAULT_MODES.items())
-                          + ", ".join(f", {m} for {who} with {s} on {g}" for (g, who, s), m in MODEL_MODES.items())
+                          + "".join(f", {m} for {who} with {s} on {g}" for (g, who, s), m in MODEL_MODES.items())
                           + ", else constrained)")
     run.add_argument("--text-chars", type=int, default=DEFAULT_TEXT_CHARS,
                      help="--mode text: longest line of text before the call (default %(default)s)")
