@@ -16,6 +16,7 @@ from agent.compare.cells import overall
 from agent.compare.stats import compare
 
 ROOT = Path(__file__).resolve().parents[1]
+LOOPBACK = "http://127.0.0.1:9/v1"  # never called: building an operator asks the server nothing
 
 
 @pytest.mark.parametrize("kwargs,strategy,mode", [
@@ -23,8 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
     ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "strategy": "augmented+fewshot"},
      "augmented+fewshot", "text"),
     ({"model": "smollm2-135m", "scenario": "pe1_e1_i3", "mode": "free"}, "compact+fewshot", "free"),
-    ({"model": "gemma3-270m", "scenario": "pe1_e1_i3"}, "compact+fewshot", "text"),
-    ({"model": "gemma3-270m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
+    # Gemma through an OpenAI-compatible server: `make setup` installs no Gemma file, and the
+    # choice follows the model's name whichever engine serves it (nothing is asked here).
+    ({"model": "gemma3-270m", "backend": "openai", "base_url": LOOPBACK, "scenario": "pe1_e1_i3"},
+     "compact+fewshot", "text"),
+    ({"model": "gemma3-270m", "backend": "openai", "base_url": LOOPBACK, "scenario": "lbg1_lg0_i1"},
+     "compact+fewshot", "constrained"),
     ({"model": "smollm2-135m", "scenario": "lbg1_lg0_i1"}, "compact+fewshot", "constrained"),
     ({"model": DEFAULT_MODEL, "scenario": "pe1_e1_i3"}, "tuned+discrete", "constrained"),
 ])
@@ -34,7 +39,8 @@ def test_an_operator_built_without_a_strategy_or_mode_takes_the_studys_choice(kw
     op = build_operator(threads=1, **kwargs)
     try:
         assert op.strategy == parse(strategy)
-        assert op.mode == mode
+        # an OpenAI-compatible server constrains the call with function calling: "tools"
+        assert op.mode == ("tools" if mode == "constrained" and kwargs.get("backend") == "openai" else mode)
         assert op.text_chars == (160 if mode == "text" else 0)
     finally:
         op.backend.close()
