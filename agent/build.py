@@ -12,10 +12,11 @@ BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or anot
 DEFAULT_SCENARIO = "pe1_e3_i3"
 # An untuned model's strategy when none is named, on every game. pe1: results/paper (README, "The
 # paper's ablations", 3 seeds, the decoder fixed) found the compact facts with the hand-written
-# replies closest, or level with the closest, for each model, at a fifth of the paper's prompt's
-# tokens: Qwen2.5-Coder-0.5B 19.3 m (58.0 m closer than on the paper's prompt, p = 0.001),
-# Gemma 3 270M 41.1 m in text mode (3.1 m closer, p = 0.72), SmolLM2-135M (BASE_MODEL) 86.6 m
-# (6.0 m closer, p = 0.87). lbg1 and sb1: no study has ranked the strategies there.
+# replies closest, or level with the closest, for each model, at about a quarter of the paper's
+# prompt's new tokens a decision: Qwen2.5-Coder-0.5B 19.3 m (58.0 m closer than on the paper's
+# prompt, p = 0.001), Gemma 3 270M 41.1 m in text mode (3.1 m closer, p = 0.72), SmolLM2-135M
+# (BASE_MODEL) 86.6 m (6.0 m closer, p = 0.87). lbg1 and sb1: no study has ranked the strategies
+# there.
 DEFAULT_STRATEGY = "compact+fewshot"
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
