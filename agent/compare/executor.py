@@ -34,6 +34,9 @@ def max_workers(profile: Profile) -> int:
 def exit_reason(code: int | None) -> str:
     """A dead process's exit code in words (negative codes are signals)."""
     if code is not None and code < 0:
+        if -code == signal.SIGILL:  # the one signal with a known fix
+            return ("killed by SIGILL (an instruction this CPU lacks: llama.cpp was compiled for another CPU; "
+                    "run ./scripts/setup.sh on this machine, which builds it for the flags this CPU reports)")
         try:
             return f"killed by {signal.Signals(-code).name}"
         except ValueError:
