@@ -41,6 +41,7 @@ def test_no_cut_cell_could_become_its_models_closest_with_more_seeds():
                 continue
             assert (model, strategy, mode) not in flown, (model, strategy, mode)
             assert len(cell) == scenarios, (model, strategy, mode)
+            assert max(len(row["values"]) for row in cell.values()) == 1, "the bound is for seed 0 alone"
             assert overall(cell) / 3 > best, (model, strategy, mode, overall(cell), best)
             checked += 1
     # every seed-0 cell of those strategies in results/paper: SmolLM2 5, Gemma 3, Qwen 6 (the bare
