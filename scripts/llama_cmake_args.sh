@@ -3,7 +3,7 @@
 # describes: `scripts/llama_cmake_args.sh FILE`). A native build (-march=native) dies with SIGILL on
 # these VMs where the CPU reports AMX, so the build is a generic x86-64 plus each extension the CPU
 # reports, each asked for on its own: an AMD EPYC (Zen 4) has AVX-512 VNNI but not AVX-VNNI, and a
-# build that assumed it died with SIGILL at the first decision.
+# build that assumed it died with SIGILL in its first episode.
 set -euo pipefail
 CPUINFO=${1:-/proc/cpuinfo}
 FLAGS=" $(grep -m1 '^flags' "$CPUINFO" 2>/dev/null | cut -d: -f2) "

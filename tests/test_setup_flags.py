@@ -1,7 +1,7 @@
 """The llama.cpp build flags `make setup` picks: each SIMD extension only where the CPU reports it.
 
-A build that asks for an extension the CPU lacks installs fine and then dies with SIGILL at the
-first decision (an AMD EPYC, Zen 4, has AVX-512 VNNI but not AVX-VNNI; the old script assumed it).
+A build that asks for an extension the CPU lacks installs fine and then dies with SIGILL in its
+first episode (an AMD EPYC, Zen 4, has AVX-512 VNNI but not AVX-VNNI; the old script assumed it).
 """
 from __future__ import annotations
 
