@@ -14,6 +14,7 @@ import pytest
 from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
 from agent.compare.cells import overall
 from agent.compare.stats import compare
+from tests.paper_cells import paper_cells
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK = "http://127.0.0.1:9/v1"  # never called: building an operator asks the server nothing
@@ -54,17 +55,6 @@ def test_the_default_mode_is_keyed_by_strategy_not_by_how_it_is_spelled():
     assert default_strategy("pe1") == default_strategy("lbg1") == default_strategy("sb1") == "compact+fewshot"
 
 
-def _paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
-    """(model, strategy, mode) -> {scenario: row}, read and aggregated as the report does."""
-    from agent.compare.cells import cells_of, name
-    from agent.compare.report import aggregate
-    from agent.compare.store import ResultStore
-
-    records = list(ResultStore(ROOT / "results/paper/results.jsonl").records().values())
-    return {(name(subject), strategy, mode): cell
-            for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
-
-
 def _by_scenario(cell: dict[str, dict]) -> dict[str, list[float]]:
     """{scenario: closest approaches}, as the report's tests (agent.compare.findings) take them."""
     return {sc: row["values"] for sc, row in cell.items()}
@@ -80,7 +70,7 @@ def test_the_committed_study_still_supports_the_defaults():
     replies (no grammar) did fail where the grammar's never did."""
     from agent.build import MODEL_MODES
 
-    cells = _paper_cells()
+    cells = paper_cells()
     failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
     scenarios = max(len(cell) for cell in cells.values())
     screened = {k: v for k, v in cells.items()

@@ -11,24 +11,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agent.compare.cells import cells_of, name, overall
-from agent.compare.report import aggregate
-from agent.compare.store import ResultStore
+from agent.compare.cells import overall
 from agent.compare.study import load
+from tests.paper_cells import paper_cells
 
 ROOT = Path(__file__).resolve().parents[1]
 CUT = ("augmented", "baseline", "cot")
 MODELS = ("smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b")
 
 
-def _cells() -> dict[tuple[str, str, str], dict[str, dict]]:
-    records = list(ResultStore(ROOT / "results/paper/results.jsonl").records().values())
-    return {(name(subject), strategy, mode): cell
-            for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
-
-
 def test_no_cut_cell_could_become_its_models_closest_with_more_seeds():
-    cells = _cells()
+    cells = paper_cells()
     scenarios = max(len(cell) for cell in cells.values())
     flown = {(j.model, j.strategy, j.mode) for j in load(ROOT / "studies/paper.toml").jobs if j.model}
     checked = 0

@@ -1,0 +1,18 @@
+"""The committed paper study (results/paper) read and aggregated as its report does, for the tests
+that check the README's and the study file's claims against the records."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from agent.compare.cells import cells_of, name
+from agent.compare.report import aggregate
+from agent.compare.store import ResultStore
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
+    """(model, strategy, mode) -> {scenario: row}; the baselines (strategy "-") are left out."""
+    records = list(ResultStore(ROOT / "results/paper/results.jsonl").records().values())
+    return {(name(subject), strategy, mode): cell
+            for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
