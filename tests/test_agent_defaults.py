@@ -75,7 +75,7 @@ def test_the_committed_study_still_supports_the_defaults():
     scenarios = max(len(cell) for cell in cells.values())
     screened = {k: v for k, v in cells.items()
                 if len(v) == scenarios and min(len(row["values"]) for row in v.values()) >= 3}
-    models = ("smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b")
+    models = ("smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b")
     assert BASE_MODEL in models
     strategy = default_strategy("pe1")
     for model in models:

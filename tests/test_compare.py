@@ -43,13 +43,13 @@ def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
         assert study.profile.name == "onboard" and {j.scenario for j in study.jobs} == scenarios
         assert {j.model for j in study.jobs if j.model} == local and len(study.jobs) == (4 + 3) * 3 * 5
     paper = load(ROOT / "studies/paper.toml")
-    # The README's 24 cells: 47 kept by design, less the 10 that seed 0 showed never burn or never
-    # write a call (the fine-tuning prompt untuned among them) and the 13 without hand-written
-    # replies that more seeds could not make their model's closest (tests/test_study_cuts.py),
-    # each 4 scenarios x 3 seeds.
+    # The README's 20 cells: 47 kept by design, less the 10 that seed 0 showed never burn or never
+    # write a call (the fine-tuning prompt untuned among them), and the 13 without hand-written
+    # replies and 4 free ones that more seeds could not make their model's closest
+    # (tests/test_study_cuts.py), each 4 scenarios x 3 seeds.
     cells = {(j.model, j.strategy, j.mode) for j in paper.jobs if j.model}
     assert {s for _, s, _ in cells} == {"augmented+fewshot", "compact+fewshot"}
-    assert len(cells) == 24 and len(paper.jobs) == (24 + 3) * 4 * 3
+    assert len(cells) == 20 and len(paper.jobs) == (20 + 3) * 4 * 3
     assert len({j.key for j in paper.jobs}) == len(paper.jobs)
 
 
