@@ -16,3 +16,11 @@ def paper_cells() -> dict[tuple[str, str, str], dict[str, dict]]:
     records = list(ResultStore(ROOT / "results/paper/results.jsonl").records().values())
     return {(name(subject), strategy, mode): cell
             for (subject, strategy, mode, _), cell in cells_of(aggregate(records)).items() if strategy != "-"}
+
+
+def screened(cells: dict[tuple[str, str, str], dict[str, dict]]) -> dict[tuple[str, str, str], dict[str, dict]]:
+    """The cells flown to every scenario at the screen's 3 seeds: the ones a model's closest is
+    chosen from."""
+    scenarios = max(len(cell) for cell in cells.values())
+    return {k: v for k, v in cells.items()
+            if len(v) == scenarios and min(len(row["values"]) for row in v.values()) >= 3}

@@ -14,7 +14,7 @@ import pytest
 from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
 from agent.compare.cells import overall
 from agent.compare.stats import compare
-from tests.paper_cells import paper_cells
+from tests.paper_cells import paper_cells, screened
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOPBACK = "http://127.0.0.1:9/v1"  # never called: building an operator asks the server nothing
@@ -72,14 +72,12 @@ def test_the_committed_study_still_supports_the_defaults():
 
     cells = paper_cells()
     failures = lambda cell: sum(row["failed"] for row in cell.values())  # noqa: E731
-    scenarios = max(len(cell) for cell in cells.values())
-    screened = {k: v for k, v in cells.items()
-                if len(v) == scenarios and min(len(row["values"]) for row in v.values()) >= 3}
+    screen = screened(cells)
     models = ("smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b")
     assert BASE_MODEL in models
     strategy = default_strategy("pe1")
     for model in models:
-        sound = {k: v for k, v in screened.items() if k[0] == model and failures(v) == 0}
+        sound = {k: v for k, v in screen.items() if k[0] == model and failures(v) == 0}
         assert min(sound, key=lambda k: overall(sound[k])) == (model, strategy, default_mode(strategy, model)), model
     for (game, model, named), mode in MODEL_MODES.items():
         assert game == "pe1"
@@ -97,4 +95,4 @@ def test_the_committed_study_still_supports_the_defaults():
         else:
             assert test.difference < 0 or test.p_value > 0.05, (model, test)
     assert any(failures(cells[(m, paper, "free")]) > 0 for m in models)
-    assert all(failures(cells[(m, s, mode)]) == 0 for m, s, mode in screened if mode != "free")
+    assert all(failures(cells[(m, s, mode)]) == 0 for m, s, mode in screen if mode != "free")

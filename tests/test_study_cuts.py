@@ -15,7 +15,7 @@ from pathlib import Path
 
 from agent.compare.cells import overall
 from agent.compare.study import load
-from tests.paper_cells import paper_cells
+from tests.paper_cells import paper_cells, screened
 
 ROOT = Path(__file__).resolve().parents[1]
 CUT = ("augmented", "baseline", "cot")
@@ -25,6 +25,11 @@ CUT_CELLS = (("qwen2.5-coder-1.5b", "augmented+fewshot", "free"),
              *((model, "compact+fewshot", "free") for model in MODELS[:3]))
 
 
+def _study_cells() -> set[tuple[str, str, str]]:
+    """(model, strategy, mode) of every cell studies/paper.toml still flies."""
+    return {(j.model, j.strategy, j.mode) for j in load(ROOT / "studies/paper.toml").jobs if j.model}
+
+
 def _cut(model: str, strategy: str, mode: str) -> bool:
     return strategy in CUT or (model, strategy, mode) in CUT_CELLS
 
@@ -32,12 +37,10 @@ def _cut(model: str, strategy: str, mode: str) -> bool:
 def test_no_cut_cell_could_become_its_models_closest_with_more_seeds():
     cells = paper_cells()
     scenarios = max(len(cell) for cell in cells.values())
-    flown = {(j.model, j.strategy, j.mode) for j in load(ROOT / "studies/paper.toml").jobs if j.model}
+    screen, flown = screened(cells), _study_cells()
     checked = 0
     for model in MODELS:
-        screened = [c for k, c in cells.items() if k[0] == model and len(c) == scenarios
-                    and min(len(row["values"]) for row in c.values()) >= 3]
-        best = min(overall(c) for c in screened)
+        best = min(overall(c) for k, c in screen.items() if k[0] == model)
         for (m, strategy, mode), cell in cells.items():
             if m != model or not _cut(m, strategy, mode):
                 continue
@@ -54,7 +57,7 @@ def test_no_cut_cell_could_become_its_models_closest_with_more_seeds():
 
 
 def test_the_screen_keeps_both_few_shot_prompts_in_every_mode_but_the_cut_cells():
-    cells = {(j.model, j.strategy, j.mode) for j in load(ROOT / "studies/paper.toml").jobs if j.model}
+    cells = _study_cells()
     for model in MODELS:
         for strategy in ("augmented+fewshot", "compact+fewshot"):
             for mode in ("free", "text", "constrained"):
