@@ -34,7 +34,18 @@ if ! ls "$WHEELS"/llama_cpp_python-$LLAMA_VERSION-*.whl >/dev/null 2>&1; then
 fi
 $PIP install --quiet --force-reinstall --no-deps "$WHEELS"/llama_cpp_python-$LLAMA_VERSION-*.whl
 echo "installing the project"
-$PIP install --quiet -e ".[llamacpp,hf,openai,train,ray,dev]"
+$PIP install --quiet -e ".[llamacpp,hf,openai,train,ray,dev,kspdg]"
+
+# KSPDG (not on PyPI) for the tests of `agent serve` against its own classes: from ../shared/kspdg
+# where that folder is (as in CI), built from a copy, since pip writes build files beside a
+# local source. Elsewhere those tests skip and say how to install it from KSPDG's repository.
+KSPDG_SRC=${KSPDG_SRC:-../shared/kspdg}
+if [ -f "$KSPDG_SRC/pyproject.toml" ] && ! "$VENV/bin/python" -c "import kspdg" >/dev/null 2>&1; then
+  KSPDG_TMP=$(mktemp -d)
+  cp -r "$KSPDG_SRC" "$KSPDG_TMP/kspdg"
+  $PIP install --quiet "$KSPDG_TMP/kspdg"
+  rm -rf "$KSPDG_TMP"
+fi
 
 # llama.cpp's GGUF converters (for `agent export`) are in the llama-cpp-python sdist, not its wheel.
 # Best effort here: export fetches the sdist itself if this fails.
