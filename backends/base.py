@@ -8,7 +8,8 @@ from typing import Any, Sequence
 
 from grammars import Action, ActionFormat, ParseError
 
-__all__ = ["Backend", "Decision", "BackendError", "ContextOverflowError", "MODES", "Message", "PROFILE_OPTIONS"]
+__all__ = ["Backend", "Decision", "BackendError", "ContextOverflowError", "OutOfMemoryError", "is_out_of_memory",
+           "MODES", "Message", "PROFILE_OPTIONS"]
 
 Message = dict[str, str]
 MODES = ("constrained", "free")
@@ -53,11 +54,35 @@ class Decision:
 
 
 def parse_reply(fmt: ActionFormat, text: str, *, free: bool) -> tuple[Action | None, str | None]:
-    """Parse with the strict parser (constrained) or the tolerant one (free); never raises."""
+    """Parse with the strict parser (constrained) or the tolerant one (free); never raises.
+
+    The parsers say what is wrong as a ParseError; anything else a reply could still provoke in
+    them (a stack exhausted, a number too large) is a failed decision too, never a crashed episode."""
     try:
         return (fmt.parse_free(text) if free else fmt.parse(text)), None
     except ParseError as exc:
         return None, exc.reason
+    except (RecursionError, ValueError, TypeError, OverflowError) as exc:
+        return None, f"unparseable reply ({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''})"
+
+
+class OutOfMemoryError(MemoryError):
+    """The engine ran out of memory while deciding (torch's out-of-memory, or an allocation the
+    OS refused): every later decision of this model would fail the same way, so a study records
+    the episode as `out_of_memory` and flies no more of this model's batch."""
+
+
+def is_out_of_memory(exc: BaseException) -> bool:
+    """Whether `exc` is an out-of-memory failure: MemoryError, torch.OutOfMemoryError (a
+    RuntimeError), or the RuntimeError torch's CPU and CUDA allocators raise with those words."""
+    if isinstance(exc, MemoryError):
+        return True
+    if not isinstance(exc, RuntimeError):
+        return False
+    if type(exc).__name__ == "OutOfMemoryError":
+        return True
+    text = str(exc).lower()
+    return "out of memory" in text or "can't allocate memory" in text or "not enough memory" in text
 
 
 class Backend(ABC):

@@ -16,7 +16,7 @@ from importlib import resources
 from typing import Any
 
 from grammars import gbnf
-from grammars.actions import DT, FT, RT, Action, DiscreteAction, ParseError, ThrottleAction
+from grammars.actions import DT, FT, RT, Action, DiscreteAction, ParseError, ThrottleAction, loads_reply, show
 from grammars.free import parse_free
 from grammars.program import PRINTABLE, Choice, Lit, Num, Program, Text, clean_text
 
@@ -160,10 +160,7 @@ class ActionFormat:
                 raise ParseError(f"text before the call is {len(line)} characters, over {self.preamble_max_chars}")
             if any(ch not in PRINTABLE for ch in line):
                 raise ParseError("text before the call is not printable ASCII")
-        try:
-            obj = json.loads(text)
-        except (json.JSONDecodeError, TypeError) as exc:
-            raise ParseError(f"reply is not JSON: {exc}") from None
+        obj = loads_reply(text)
         action = self.from_arguments(obj, strict=True)
         if line is not None and not self.reasoning:
             action = type(action)(**{**action.__dict__, "reasoning": line.strip() or None})
@@ -177,7 +174,7 @@ class ActionFormat:
         if strict:
             extra = sorted(set(obj) - set(props))
             if extra:
-                raise ParseError(f"unexpected key(s) {', '.join(map(repr, extra))} in {self.name} arguments")
+                raise ParseError(f"unexpected key(s) {', '.join(show(k, 40) for k in extra[:5])} in {self.name} arguments")
         reasoning = obj.get("reasoning")
         if self.reasoning:
             if strict and not isinstance(reasoning, str):
@@ -195,8 +192,8 @@ class ActionFormat:
             v = obj.get(key)
             if not strict and isinstance(v, str):
                 v = _SYNONYMS.get(v.strip().lower(), v.strip().lower())
-            if v not in allowed:
-                raise ParseError(f"{key} must be one of {', '.join(allowed)}; got {v!r}")
+            if not isinstance(v, str) or v not in allowed:
+                raise ParseError(f"{key} must be one of {', '.join(allowed)}; got {show(v)}")
             values.append(v)
         return DiscreteAction(*values, reasoning)
 
@@ -212,14 +209,20 @@ _SYNONYMS = {"top": "up", "bottom": "down", "back": "backward", "forwards": "for
 def _throttle(obj: dict) -> tuple[float, float, float]:
     v = obj.get("throttle")
     if not isinstance(v, (list, tuple)) or len(v) != 3:
-        raise ParseError(f'"throttle" must be a list of 3 numbers, got {v!r}')
+        raise ParseError(f'"throttle" must be a list of 3 numbers, got {show(v)}')
     out = []
     for i, x in enumerate(v):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ParseError(f"throttle[{i}] is not a number: {x!r}")
-        if not -1.0 <= x <= 1.0:
-            raise ParseError(f"throttle[{i}] = {x} is outside [-1, 1]")
-        out.append(float(x))
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise ParseError(f"throttle[{i}] is not a number: {show(x)}")
+        try:
+            f = float(x)  # an int of 400 digits does not fit a float: outside [-1, 1] anyway
+        except OverflowError:
+            f = math.inf if x > 0 else -math.inf
+        if not math.isfinite(f) and isinstance(x, float):
+            raise ParseError(f"throttle[{i}] is not a number: {show(x)}")
+        if not -1.0 <= f <= 1.0:
+            raise ParseError(f"throttle[{i}] = {show(x)} is outside [-1, 1]")
+        out.append(f)
     return (out[0], out[1], out[2])
 
 
