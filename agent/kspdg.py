@@ -23,9 +23,16 @@ An observation the game hands over broken (NaN, infinite, wrong length, not numb
 reaches the operator: it is a counted failed decision (`decisions`, source "input") and the
 vessel coasts or holds, as after a bad reply.
 KSPDG stays an optional import: without it the class still works under the same call pattern.
+
+Between decisions `get_action` waits `IDLE_S` before answering None. KSPDG's runner asks for the
+next observation at once, and its environment process clears the request flag just after sending
+an observation: a request made in that instant is lost, and the runner then waits its 20 s poll
+timeout while the environment flies the last action (seen with `agent serve`, docs/kspdg-server.md).
+The environment answers only between its steps anyway, so the wait costs nothing.
 """
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -33,6 +40,7 @@ import numpy as np
 from sim import observation as ob
 
 OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
+IDLE_S = 0.01  # [s] wait before answering None (the module docstring says why)
 
 try:  # pragma: no cover - exercised only where KSPDG is installed
     from kspdg.agent_api.base_agent import KSPDGBaseAgent
@@ -101,6 +109,7 @@ class LLMOperatorAgent(KSPDGBaseAgent):
                 if self._fires_until is not None and t >= self._fires_until:
                     self._fires_until = None
                     return COAST.kspdg_action(self.action_duration)
+                time.sleep(IDLE_S)
                 return None
             decision = self.operator.decide(obs)
         self.decisions.append(decision)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ast
 import functools
 import importlib.util
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -45,7 +46,9 @@ def _stub_path(module: str) -> Path:
 @functools.lru_cache(maxsize=None)
 def signatures(module: str) -> dict[str, Signature]:
     """Every `_invoke` call in stub module `module` ("krpc.services.spacecenter"), by procedure name."""
-    tree = ast.parse(_stub_path(module).read_text())
+    with warnings.catch_warnings():  # the stubs' docstrings hold escapes newer Pythons warn about
+        warnings.simplefilter("ignore")
+        tree = ast.parse(_stub_path(module).read_text())
     fake_self = SimpleNamespace(_client=SimpleNamespace(_types=TYPES))
     out: dict[str, Signature] = {}
     for node in ast.walk(tree):

@@ -6,10 +6,11 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("sim", "grammars", "backends", "agent", "training")
+PACKAGES = ("sim", "grammars", "backends", "agent", "training", "kspserver")
 # what each package may import of ours (besides itself): the layering, bottom up
 ALLOWED = {"sim": set(), "grammars": set(), "backends": {"grammars"}, "agent": {"sim", "grammars", "backends"},
-           "training": {"sim", "grammars", "backends", "agent"}}
+           "training": {"sim", "grammars", "backends", "agent"},
+           "kspserver": {"sim"}}  # a kRPC server over the simulator; only the `agent serve` entry point loads it
 
 
 def _modules() -> dict[str, Path]:
