@@ -180,6 +180,7 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
     """
     from agent.compare import environment
     from agent.transcript import plain
+    from backends.base import is_out_of_memory
     from backends.secrets import secrets
 
     jobs = spec["jobs"]
@@ -194,12 +195,13 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
         job.pop("cost_model_error", None)
     node = environment.describe()
 
-    keys = secrets()  # this machine's: a key set only on a node is redacted there, before the record leaves
-
     def send(job: dict[str, Any], status: str, **fields: Any) -> None:
         emit(plain({"key": job["key"], "status": status, "job": job, "peak_memory_mb": peak_rss_mb(),
               "load_average": os.getloadavg()[0], "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
-              "worker_pid": os.getpid(), "environment": node, **state, **fields}, keys))
+              "worker_pid": os.getpid(), "environment": node, **state, **fields},
+                   # this machine's keys, read at each record: a key set only on a node is redacted there, before
+                   # the record leaves, and so is one whose variable the driver's registry or the backend named
+                   secrets()))
 
     try:
         use_registry(spec.get("registry"))
@@ -259,7 +261,8 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
                                  scenario=job["scenario"], cost_model=cost_model)
         except BaseException as exc:  # noqa: BLE001
-            oom = isinstance(exc, MemoryError) and gib > 0  # an allocation refused under the cap
+            # an allocation refused under the cap, or torch saying so (a RuntimeError, with or without a cap)
+            oom = is_out_of_memory(exc) and (gib > 0 or type(exc) is not MemoryError)
             send(job, "out_of_memory" if oom else "error", error=f"{type(exc).__name__}: {exc}"[:500],
                  traceback=traceback.format_exc()[-2000:])
             if oom:  # the model does not fit: the rest of this batch would fail the same way
