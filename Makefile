@@ -16,9 +16,12 @@ $(STAMP): pyproject.toml scripts/setup.sh
 demo: setup
 	$(VENV)/bin/agent run --episodes 1 --out runs/demo
 
-# The suite runs with no network but loopback, for every process it starts (scripts/airgapped.py).
+# The suite runs with no network but loopback, for every process it starts (scripts/airgapped.py);
+# where no network namespace can be made it refuses, unless `make test AIRGAP=socket` accepts a
+# socket guard in the pytest process alone.
+AIRGAP ?=
 test: setup
-	$(PY) scripts/airgapped.py $(PY) -m pytest
+	AIRGAP=$(AIRGAP) $(PY) scripts/airgapped.py $(PY) -m pytest
 
 bench: setup
 	$(PY) -m benchmarks

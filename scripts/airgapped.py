@@ -6,9 +6,11 @@
 Where the machine allows it (root, or unprivileged user namespaces), the command runs in a new
 network namespace (`unshare -n`, else `unshare -rn`) whose only interface is loopback, brought up
 here: the CLI, llama_cpp.server, Ray and pip subprocesses cannot reach anything else either.
-Where it does not, one line says so and the command runs as it is, with the test suite's socket
-guard (pytest-socket, loopback only) covering the pytest process alone. The command sees which
-of the two it got in $LSO_AIRGAP ("netns" or "socket-guard").
+Where it does not, the wrapper refuses (exit 2, one line saying why): a suite that passed with
+only the pytest process guarded would claim an air gap it did not have. `AIRGAP=socket` accepts
+the weaker guard: one line says so and the command runs as it is, the test suite's socket guard
+(pytest-socket, loopback only) covering the pytest process alone. The command sees which of the
+two it got in $LSO_AIRGAP ("netns" or "socket-guard").
 """
 from __future__ import annotations
 
@@ -69,7 +71,12 @@ def main(argv: list[str]) -> int:
         if probe.returncode == 0:
             os.execv(unshare, [unshare, *flags, sys.executable, __file__, "--inside", *argv])
         why = (probe.stdout.strip() or probe.stderr.strip() or f"exit {probe.returncode}").splitlines()[-1]
-    print(f"air-gap: no network namespace here ({why}); only the test process's socket guard applies", file=sys.stderr)
+    if os.environ.get("AIRGAP") != "socket":
+        print(f"air-gap: no network namespace here ({why}); refusing to run without it: "
+              "AIRGAP=socket runs with only the test process's socket guard", file=sys.stderr)
+        return 2
+    print(f"air-gap: no network namespace here ({why}); AIRGAP=socket: only the test process's socket guard applies",
+          file=sys.stderr)
     os.environ[MARK] = "socket-guard"
     os.execvp(argv[0], argv)
 

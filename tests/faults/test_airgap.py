@@ -1,5 +1,6 @@
 """Air-gapped for real: under `make test` a process the suite starts cannot reach any address but
-loopback, and where no namespace can be had the wrapper says so in one line and still runs."""
+loopback, and where no namespace can be had the wrapper refuses in one line, unless AIRGAP=socket
+accepts the pytest process's socket guard alone (said in one line)."""
 import os
 import subprocess
 import sys
@@ -32,14 +33,23 @@ def test_a_subprocess_cannot_reach_a_non_loopback_address():
     assert proc.stdout.splitlines() == ["10.255.255.1 101", "1.1.1.1 101", "loopback ok"]  # 101 = ENETUNREACH
 
 
-def test_the_wrapper_gives_a_namespace_or_says_in_one_line_that_it_cannot(tmp_path):
-    """No `unshare` on PATH: one line on stderr, and the command still runs, told which guard it has."""
+def test_without_a_namespace_the_wrapper_refuses_unless_told_airgap_socket(tmp_path):
+    """No `unshare` on PATH: exit 2 with one line and the command never runs; with AIRGAP=socket, one
+    line on stderr and the command runs, told which guard it has. Here (root, as in CI) it gets the namespace."""
     show = [sys.executable, "-c", "import os; print(os.environ['LSO_AIRGAP'])"]
+    bare = {k: v for k, v in os.environ.items() if k != "AIRGAP"}
     proc = subprocess.run([sys.executable, str(WRAPPER), *show], capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "PATH": str(tmp_path)})
+                          env={**bare, "PATH": str(tmp_path)})
+    assert (proc.returncode, proc.stdout) == (2, "")
+    assert proc.stderr == ("air-gap: no network namespace here (no unshare command); refusing to run without it: "
+                           "AIRGAP=socket runs with only the test process's socket guard\n")
+    proc = subprocess.run([sys.executable, str(WRAPPER), *show], capture_output=True, text=True, timeout=60,
+                          env={**bare, "PATH": str(tmp_path), "AIRGAP": "socket"})
     assert proc.returncode == 0 and proc.stdout == "socket-guard\n"
-    assert proc.stderr == ("air-gap: no network namespace here (no unshare command); "
+    assert proc.stderr == ("air-gap: no network namespace here (no unshare command); AIRGAP=socket: "
                            "only the test process's socket guard applies\n")
-    proc = subprocess.run([sys.executable, str(WRAPPER), *show], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0 and proc.stdout in ("netns\n", "socket-guard\n")
-    assert proc.stderr == "" if proc.stdout == "netns\n" else proc.stderr.startswith("air-gap: no network namespace")
+    proc = subprocess.run([sys.executable, str(WRAPPER), *show], capture_output=True, text=True, timeout=60, env=bare)
+    if os.geteuid() == 0:  # CI's machines and this one: root can always make the namespace
+        assert (proc.returncode, proc.stdout, proc.stderr) == (0, "netns\n", "")
+    else:
+        assert proc.stdout in ("netns\n", "") and (proc.stdout == "netns\n") == (proc.returncode == 0)
