@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from collections.abc import Callable
 from typing import Any
 
 GOALS_MS = {"smollm2-135m": 840.0, "qwen2.5-coder-0.5b": 2000.0}
@@ -67,8 +68,30 @@ def bench(model: str, strategy: str, obs: list[Any], threads: int | None = None)
     }
 
 
-def run(models: list[str] | None = None, n: int = 12, threads: int | None = None) -> list[dict[str, Any]]:
-    """One row per installed model x prompt style, then each tuned model on its own prompt, 1 thread."""
+def missing(model: str) -> str | None:
+    """None when `model` can fly here without a download; else the one line saying which model's
+    file is not installed and how to fetch it. A tuned model flies its base's file, and a re-quantised
+    one is made on first use from its source's: the first of that chain with a file decides."""
+    from backends import get_entry
+    from backends.registry import resolve_path
+
+    entry = get_entry(model)
+    if not entry.is_local:
+        return None
+    owner = get_entry(entry.file_owner)
+    while resolve_path(owner) is None:
+        if not owner.quantise_from:
+            what = "it is" if owner.name == model else f"it needs {owner.name}, which is"
+            return f"skipped {model}: {what} not installed; fetch it with `agent models fetch {owner.name}`"
+        owner = get_entry(owner.quantise_from)
+    return None
+
+
+def run(models: list[str] | None = None, n: int = 12, threads: int | None = None,
+        say: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """One row per installed model x prompt style, then each tuned model on its own prompt, 1 thread.
+    A model whose file is not here (the tuned Qwen's base, which `make setup` does not install) is
+    skipped with one line from `say` naming the fetch command, so `make bench` runs to its end."""
     from backends import get_entry, list_models
 
     installed = {r["name"] for r in list_models() if r["installed"]}
@@ -76,6 +99,10 @@ def run(models: list[str] | None = None, n: int = 12, threads: int | None = None
     obs = observations(n + 1)
     rows = []
     for m in chosen:
+        why = missing(m)
+        if why:
+            say(why)
+            continue
         strategy = get_entry(m).strategy
         if strategy:  # a tuned model: its own prompt, the on-board thread
             rows.append({**bench(m, strategy, obs, threads or 1), "goal_ms": TUNED_GOALS_MS.get(m)})
