@@ -4,6 +4,7 @@ and nothing lost, a Ray task killed mid-batch is `error` rows while the study go
 mistakes a user can make (no Ray, no node big enough, a model the node cannot have) say so."""
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import secrets
@@ -215,3 +216,62 @@ def test_an_address_where_no_cluster_answers_is_one_line_at_once(tmp_path):
                           "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2
     assert f"error: --address 127.0.0.1:{port}: no Ray cluster answers there" in run.stderr.splitlines()[-1]
+
+
+
+BOUND = """
+import json, psutil, socket, time
+from agent.compare.ray_executor import RayExecutor
+probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+try:  # the address this machine would show the network (how Ray picks a node's address)
+    probe.connect(("8.8.8.8", 80))
+    outside = probe.getsockname()[0]
+except OSError:
+    outside = None
+ex = RayExecutor()  # no address: the private cluster a study starts
+ray = ex._connect()
+time.sleep(1)
+me = psutil.Process()
+listening = set()
+for p in [me, *me.children(recursive=True)]:
+    try:
+        listening |= {(p.name(), c.laddr.ip) for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+    except psutil.Error:
+        pass
+print(json.dumps({"outside": outside, "gcs": ray.get_runtime_context().gcs_address, "listening": sorted(listening)}))
+ex.close()
+"""
+# Under `make test` the suite's namespace has loopback alone, where Ray would pick 127.0.0.1 anyway:
+# the probe gets a nested namespace with an address of its own (a veth pair, both ends inside, so
+# it reaches nothing), as a machine on a network has.
+WITH_ADDRESS = ("ip link set lo up && ip link add v0 type veth peer name v1 && ip addr add 192.0.2.9/24 dev v0 && "
+                "ip link set v0 up && ip link set v1 up && ip route add default dev v0 || exit 97; "
+                'exec "$0" -c "$LSO_PROBE"')
+
+
+def _loopback(ip: str) -> bool:
+    addr = ipaddress.ip_address(ip)
+    return addr.is_loopback or bool(getattr(addr, "ipv4_mapped", None) and addr.ipv4_mapped.is_loopback)
+
+
+def test_the_private_cluster_listens_on_loopback_only():
+    """Its GCS, raylet and workers bind 127.0.0.1, not the node's address nor every interface (`::`):
+    nothing on the network can reach the cluster a study starts. In a fresh process: this module's
+    fixture connects this one to another cluster."""
+    env = {k: v for k, v in os.environ.items() if k != "RAY_AUTH_TOKEN"}  # its own token, as a user's private run
+    env.update(RAY_USAGE_STATS_ENABLED="0", LSO_PROBE=BOUND)
+    proc = None
+    if os.geteuid() == 0 and shutil.which("unshare") and shutil.which("ip"):
+        proc = subprocess.run(["unshare", "-n", "sh", "-c", WITH_ADDRESS, sys.executable], capture_output=True,
+                              text=True, timeout=300, cwd=ROOT, env=env)
+    if proc is None or proc.returncode == 97:  # no namespace to be had: this machine's own addresses
+        proc = subprocess.run([sys.executable, "-c", BOUND], capture_output=True, text=True, timeout=300, cwd=ROOT,
+                              env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    if seen["outside"] is None or _loopback(seen["outside"]):
+        pytest.skip("no address but loopback here: Ray would pick 127.0.0.1 whatever the executor asks")
+    assert seen["gcs"].startswith("127.0.0.1:")
+    names = {name for name, _ in seen["listening"]}
+    assert {"gcs_server", "raylet"} <= names
+    assert [(n, ip) for n, ip in seen["listening"] if not _loopback(ip)] == []

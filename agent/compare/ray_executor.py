@@ -14,6 +14,7 @@ the runner turns the unfinished episodes into `error` rows. Ray never retries a 
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import sys
@@ -64,6 +65,24 @@ def reachable(address: str, timeout: float = 10.0) -> None:
                          "with `ray start --head` and give the address it prints") from None
 
 
+@contextlib.contextmanager
+def _loopback_node(ray: Any) -> Iterator[None]:
+    """While a private cluster starts: its node's address is 127.0.0.1, so the GCS, the raylet and
+    the workers listen on loopback only, not on every interface of the machine. Ray turns a node
+    address of 127.0.0.1 into the machine's own unless clusters are off (its rule for macOS and
+    Windows, `RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER`), so they are off for the start, then as they were:
+    a later driver joining a real cluster advertises its real address again."""
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    before = getattr(constants, "ENABLE_RAY_CLUSTER", None)
+    if constants is not None and before is not None:
+        constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        if constants is not None and before is not None:
+            constants.ENABLE_RAY_CLUSTER = before
+
+
 def run_on_node(spec: dict[str, Any]) -> Iterator[dict[str, Any]]:
     """The task's body: fly one batch in a fresh worker process on this node, yielding its records.
 
@@ -99,7 +118,8 @@ def _remote() -> Any:
 
 
 class RayExecutor(Executor):
-    """Batches on a Ray cluster: `address` None starts a private one on this machine."""
+    """Batches on a Ray cluster: `address` None starts a private one on this machine, listening on
+    127.0.0.1 only (Ray's token authentication, on by default for local clusters since 2.59, guards it besides)."""
 
     name = "ray"
 
@@ -123,8 +143,9 @@ class RayExecutor(Executor):
             else:
                 from agent.compare.limits import usable_cores
 
-                ray.init(address="local", num_cpus=len(usable_cores()), include_dashboard=False,
-                         log_to_driver=False, logging_level="WARNING")
+                with _loopback_node(ray):
+                    ray.init(address="local", num_cpus=len(usable_cores()), include_dashboard=False,
+                             log_to_driver=False, logging_level="WARNING", _node_ip_address="127.0.0.1")
         except ConnectionError as exc:
             raise StudyError(f"--address {self.address}: no Ray cluster there ({exc}); start one with "
                              "`ray start --head` and give the address it prints") from None
@@ -144,9 +165,13 @@ class RayExecutor(Executor):
         return self.workers or sys.maxsize
 
     def start(self, batch_id: int, spec: dict[str, Any]) -> None:
+        from agent.transcript import plain
+        from backends.secrets import secrets
+
         profile = Profile(**spec["jobs"][0]["profile"])
         self._connect()
-        self._gens[batch_id] = _remote().options(**resources(profile)).remote(spec)
+        # a task's arguments live in the cluster's object store and its dashboards: redacted, as every file is
+        self._gens[batch_id] = _remote().options(**resources(profile)).remote(plain(spec, secrets()))
 
     def poll(self, timeout: float) -> list[Event]:
         ray = self._ray
