@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import time
 
-SUITES = ("sim", "backend", "agent", "expert")
+SUITES = ("sim", "server", "backend", "agent", "expert")
 OPT_IN = ("training",)  # minutes of CPU: only when named (`python -m benchmarks training`)
 
 
@@ -28,6 +28,11 @@ def main(argv: list[str]) -> int:
 
         print("== simulator ==")
         print(sim_bench.format_table(sim_bench.run()) + "\n")
+    if "server" in suites:
+        from benchmarks import server_bench
+
+        print("== agent serve: kRPC on loopback ==")
+        print(server_bench.format_table(server_bench.run()) + "\n")
     if "backend" in suites:
         from benchmarks import backend_bench
 

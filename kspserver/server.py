@@ -163,8 +163,6 @@ class KRPCServer:
             self.rpc.server_close()
             raise
         self._threads: list[threading.Thread] = []
-        self.late_s: list[float] = []  # how late each tick of the ticker ran [s] (the bench reads it)
-        self.record_lateness = False
 
     @property
     def rpc_address(self) -> tuple[str, int]:
@@ -215,11 +213,7 @@ class KRPCServer:
         world = self.world
         while not self.stopping.is_set():
             with world.lock:
-                due = world.due_ticks()
-                ran = world.advance()
-                if ran and self.record_lateness:
-                    scheduled = world.wall0 + due * PHYSICS_TICK / world.time_scale
-                    self.late_s.append(world.clock() - scheduled)
+                world.advance()
                 next_at = world.wall0 + (world.ticks + 1) * PHYSICS_TICK / world.time_scale
             time.sleep(max(0.0, min(PHYSICS_TICK, next_at - world.clock())))
 

@@ -133,6 +133,7 @@ class World:
         self.ticks = 0
         self.wall0 = clock()
         self.generation = 0  # bumped on every load: objects of an older one are gone
+        self.lateness: list[float] | None = None  # set to a list to record how late each tick ran [s]
 
     # -- time -----------------------------------------------------------------------------------
 
@@ -151,6 +152,9 @@ class World:
             n = self.due_ticks() - self.ticks
             for _ in range(max(0, n)):
                 self._tick()
+                if self.lateness is not None:  # tick k is due once the clock has passed its end
+                    due = self.wall0 + self.ticks * PHYSICS_TICK / self.time_scale
+                    self.lateness.append(self.clock() - due)
             return max(0, n)
 
     def reset(self, save: str, vessels: list[Vessel], ut0: float, active: Vessel | None, target: Vessel | None) -> None:

@@ -12,7 +12,9 @@ nothing else may hold 50000/50001. Run it from a clean tree: the record names th
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import platform
 import statistics
 import sys
@@ -54,11 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     warm, _ = sim.make(args.scenario).reset(seed=0)
     agent.operator.decide(warm)  # loading the model is not part of the flight
     agent.operator.reset()
+    load_before = os.getloadavg()[0]
     with KRPCServer() as server:
         start = time.monotonic()
         result = AgentEnvRunner(agent=agent, env_cls=env_cls, env_kwargs=None, runner_timeout=None).run()
         wall = time.monotonic() - start
         rpcs = server.services.rpcs
+    load_after = os.getloadavg()[0]
     info = _floats(dict(result["agent_env_results"]))
     decisions = agent.decisions
     with (out / f"{args.scenario}_decisions.jsonl").open("w") as f:
@@ -76,18 +80,17 @@ def main(argv: list[str] | None = None) -> int:
         "commit": commit(ROOT), "simulator_revision": sim.SIMULATOR_REVISION,
         "kspdg_version": kspdg.__version__, "krpc_version": krpc.__version__, "python": platform.python_version(),
         "kspdg": {"info": info, "wall_s": round(wall, 2), "rpcs": rpcs, "decisions": len(decisions),
+                  "load_average": [round(load_before, 2), round(load_after, 2)],
                   "failures": sum(d.command is None for d in decisions),
                   "latency_p50_s": round(statistics.median(lat), 4) if lat else None,
                   "latency_max_s": round(max(lat), 4) if lat else None},
-        "agent_run": {"seed": 0, "latency": "measured", "closest_approach": sim_result.closest_approach,
-                      "closest_approach_time": sim_result.closest_approach_time,
-                      "closest_approach_continuous": sim_result.closest_approach_continuous,
-                      "pursuer_fuel_usage": sim_result.pursuer_fuel_usage, "weighted_score": sim_result.weighted_score,
-                      "captured": sim_result.captured, "decisions": sim_result.decisions,
-                      "failures": sim_result.failures, "latency_p50_s": sim_result.latency_p50},
+        "agent_run": {"seed": 0, "latency": "measured", "load_average": round(os.getloadavg()[0], 2),
+                      **{k: v for k, v in dataclasses.asdict(sim_result).items()
+                         if isinstance(v, (int, float, str, bool)) or k == "info"}},
     }
-    (out / f"{args.scenario}.json").write_text(json.dumps(record, indent=2) + "\n")
-    print(json.dumps(record, indent=2))
+    text = json.dumps(record, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+    (out / f"{args.scenario}.json").write_text(text + "\n")
+    print(text)
     return 0
 
 

@@ -238,8 +238,12 @@ def test_a_truncated_message_and_a_client_killed_mid_call(server):
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")  # RST on close
     sock.close()
     # a process that dies holding a connection in the middle of a call
-    code = ("import krpc, time; c = krpc.connect(rpc_port=%d, stream_port=%d); c.space_center.load('pe1_i1_init');"
-            "import os; os.kill(os.getpid(), 9)") % (server.rpc_address[1], server.stream_address[1])
+    code = ("import krpc, os, threading, time\n"
+            "c = krpc.connect(rpc_port=%d, stream_port=%d)\n"
+            "def busy():\n"
+            "    while True: c.space_center.load('pe1_i1_init')\n"
+            "threading.Thread(target=busy, daemon=True).start()\n"
+            "time.sleep(0.3); os.kill(os.getpid(), 9)\n") % (server.rpc_address[1], server.stream_address[1])
     proc = subprocess.run([sys.executable, "-c", code], timeout=60)
     assert proc.returncode == -9
     _still_serving(server)
