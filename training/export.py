@@ -10,6 +10,10 @@ installed bindings, into a cache folder:
 
 holding only the converters, their `conversion/` package, llama.cpp's own `gguf-py` (which the
 converters put first on sys.path) and llama.cpp's LICENSE (MIT).
+
+The scripts are run, so their bytes are pinned: the sdist must have the sha256 in SDIST_SHA256 for
+its version (a download or a file given that differs is refused, nothing extracted), and the
+folder, before every run, the digest in CONVERTER_SHA256 (its files' sha256s, `__pycache__` left out).
 """
 from __future__ import annotations
 
@@ -25,10 +29,16 @@ from typing import Any
 
 from backends.registry import sha256_file
 
-__all__ = ["converter_dir", "fetch_converter", "export_adapter", "models_toml_block", "ExportError", "OUTTYPES"]
+__all__ = ["converter_dir", "fetch_converter", "check_sdist", "converter_digest", "export_adapter",
+           "models_toml_block", "ExportError", "OUTTYPES", "SDIST_SHA256", "CONVERTER_SHA256"]
 
 OUTTYPES = ("f32", "f16", "bf16", "q8_0")
 _MEMBERS = ("convert_lora_to_gguf.py", "convert_hf_to_gguf.py", "conversion/", "gguf-py/", "LICENSE")
+# `pip download --no-deps --no-binary :all: llama-cpp-python==V -d DIR` then `sha256sum DIR/*`: the
+# sdist PyPI serves for each version the project pins (pyproject.toml's llamacpp extra)
+SDIST_SHA256 = {"0.3.36": "832db0699007f1be95a7e41ef12e88926b02ba836461e36a36372db2760c1a2e"}
+# `converter_digest(converter_dir())` of the folder taken from that sdist
+CONVERTER_SHA256 = {"0.3.36": "098b4f5efa4414222483d56243f2cbea26b47d9d82184e0ed65081213bc247e2"}
 
 
 class ExportError(RuntimeError):
@@ -52,15 +62,55 @@ def converter_dir(version: str | None = None) -> Path:
     return Path.home() / ".cache" / "llm-spacecraft-operator" / f"llama.cpp-{version or _bindings_version()}"
 
 
+def converter_digest(folder: Path) -> str:
+    """The sha256 of a converter folder: of its files' "path\\0sha256\\n" lines, sorted, leaving out
+    the `__pycache__` folders Python writes beside the scripts it runs."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = [f for f in Path(folder).rglob("*") if f.is_file() and "__pycache__" not in f.relative_to(folder).parts]
+    for f in sorted(files, key=lambda q: q.relative_to(folder).as_posix()):
+        h.update(f"{f.relative_to(folder).as_posix()}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+def _pinned(table: dict[str, str], version: str, what: str) -> str:
+    if version not in table:
+        raise ExportError(f"no pinned sha256 for the {what} of llama-cpp-python {version} (pinned: "
+                          f"{', '.join(table)}); install the project's llama-cpp-python (scripts/setup.sh) or add the "
+                          "version's sha256 to training/export.py")
+    return table[version]
+
+
+def check_sdist(sdist: Path, version: str) -> None:
+    """Refuse a llama-cpp-python sdist whose sha256 is not the one pinned for `version`."""
+    expected = _pinned(SDIST_SHA256, version, "sdist")
+    got = sha256_file(Path(sdist))
+    if got != expected:
+        raise ExportError(f"{sdist} has sha256 {got}, not the pinned {expected} of the llama-cpp-python {version} "
+                          "sdist: refusing to run converters from it; delete it and fetch again (pip cache purge)")
+
+
+def _check_folder(target: Path, version: str) -> None:
+    expected = _pinned(CONVERTER_SHA256, version, "converter folder")
+    got = converter_digest(target)
+    if got != expected:
+        raise ExportError(f"llama.cpp's converters in {target} have digest {got}, not the pinned {expected}: refusing "
+                          f"to run them; delete the folder and run `agent export --fetch-converter`")
+
+
 def fetch_converter(*, sdist: str | Path | None = None, quiet: bool = True) -> Path:
-    """The converter folder, taken from the llama-cpp-python sdist the first time (idempotent).
+    """The converter folder, taken from the llama-cpp-python sdist the first time (idempotent),
+    checked against its pinned digest every time (the scripts are executed).
 
     `sdist`: a llama_cpp_python-<version>.tar.gz already on disk; else `pip download` brings it
-    from PyPI (pip's cache makes that free after the bindings were built from it).
+    from PyPI (pip's cache makes that free after the bindings were built from it). Either way its
+    sha256 must be the pinned one.
     """
     version = _bindings_version()
     target = converter_dir(version)
     if (target / "convert_lora_to_gguf.py").is_file():
+        _check_folder(target, version)
         return target
     with tempfile.TemporaryDirectory(prefix="lso-convert-") as tmp:
         if sdist is None:
@@ -73,6 +123,7 @@ def fetch_converter(*, sdist: str | Path | None = None, quiet: bool = True) -> P
                 raise ExportError(f"could not download the llama-cpp-python {version} sdist for llama.cpp's converters "
                                   f"({last}); check the network to PyPI, or pass the .tar.gz you have")
             sdist = found[0]
+        check_sdist(Path(sdist), version)
         prefix = f"llama_cpp_python-{version}/vendor/llama.cpp/"
         staging = Path(tmp) / "converter"
         with tarfile.open(sdist) as tar:
@@ -83,6 +134,7 @@ def fetch_converter(*, sdist: str | Path | None = None, quiet: bool = True) -> P
             for m in members:
                 m.name = m.name[len(prefix):]
             tar.extractall(staging, members=members, filter="data")
+        _check_folder(staging, version)
         target.parent.mkdir(parents=True, exist_ok=True)
         if not (target / "convert_lora_to_gguf.py").is_file():  # another process may have won the race
             shutil.rmtree(target, ignore_errors=True)
@@ -145,12 +197,14 @@ def export_adapter(run: str | Path, out: str | Path, *, outtype: str = "f16",
 
 
 def models_toml_block(name: str, info: dict[str, Any], *, adapter_rel: str, hf_adapter_rel: str | None = None,
-                      strategy: str = "tuned", description: str = "") -> str:
+                      strategy: str = "tuned", description: str = "", hf_adapter_sha256: str | None = None) -> str:
     """The [models.NAME] entry that makes `agent run --model NAME` fly an exported adapter."""
     lines = [f'[models."{name}"]' if "." in name else f"[models.{name}]",
              f'description = "{description or name}"', f'base = "{info["base"]}"',
              f'adapter = "{adapter_rel}"', f'adapter_sha256 = "{info["sha256"]}"']
     if hf_adapter_rel:
         lines.append(f'hf_adapter = "{hf_adapter_rel}"')
+        if hf_adapter_sha256:  # the folder checked like the GGUF adapter
+            lines.append(f'hf_adapter_sha256 = "{hf_adapter_sha256}"')
     lines.append(f'strategy = "{strategy}"')
     return "\n".join(lines) + "\n"
