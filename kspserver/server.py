@@ -104,6 +104,7 @@ class _RPCHandler(socketserver.BaseRequestHandler):
         wire = Wire(self.request)
         session = app.handshake(wire, KRPC.ConnectionRequest.RPC, f"{self.client_address[0]}:{self.client_address[1]}")
         if session is None:
+            app.forget(self.request)
             return
         try:
             while True:
@@ -125,6 +126,7 @@ class _RPCHandler(socketserver.BaseRequestHandler):
             return
         finally:
             app.services.close_session(session)
+            app.forget(self.request)
 
 
 class _StreamHandler(socketserver.BaseRequestHandler):
@@ -133,6 +135,7 @@ class _StreamHandler(socketserver.BaseRequestHandler):
         wire = Wire(self.request)
         session = app.handshake(wire, KRPC.ConnectionRequest.STREAM, "")
         if session is None:
+            app.forget(self.request)
             return
         try:
             while not app.stopping.is_set() and session.identifier in app.services.sessions:
@@ -143,6 +146,8 @@ class _StreamHandler(socketserver.BaseRequestHandler):
                 time.sleep(max(0.0, STREAM_PERIOD_S - (time.monotonic() - started)))
         except OSError:
             return
+        finally:
+            app.forget(self.request)
 
 
 class KRPCServer:
@@ -163,6 +168,8 @@ class KRPCServer:
             self.rpc.server_close()
             raise
         self._threads: list[threading.Thread] = []
+        self._open: set[socket.socket] = set()  # client connections, closed by stop()
+        self._open_lock = threading.Lock()
 
     @property
     def rpc_address(self) -> tuple[str, int]:
@@ -175,6 +182,8 @@ class KRPCServer:
     def handshake(self, wire: Wire, kind: int, address: str) -> Session | None:
         """Read a ConnectionRequest and answer it; the client's session, or None (answered and refused)."""
         sock = wire.sock
+        with self._open_lock:
+            self._open.add(sock)
         sock.settimeout(HANDSHAKE_TIMEOUT_S)
         refuse = KRPC.ConnectionResponse
         try:
@@ -208,6 +217,11 @@ class KRPCServer:
         except (Closed, OSError):
             return None
 
+    def forget(self, sock: socket.socket) -> None:
+        """A connection ended: stop() need not close it."""
+        with self._open_lock:
+            self._open.discard(sock)
+
     def _tick_loop(self) -> None:
         """Keep the world at the wall clock even while nobody calls (bots sleep, agents think)."""
         world = self.world
@@ -225,12 +239,21 @@ class KRPCServer:
         return self
 
     def stop(self) -> None:
-        """Stop accepting, end the ticker, close the ports (open client threads are daemons)."""
+        """Stop accepting, end the ticker, close the ports and every client's connection (once)."""
+        if self.stopping.is_set():
+            return
         self.stopping.set()
         self.rpc.shutdown()
         self.stream.shutdown()
         self.rpc.server_close()
         self.stream.server_close()
+        with self._open_lock:
+            for sock in self._open:
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+            self._open.clear()
 
     def __enter__(self) -> "KRPCServer":
         return self.start()

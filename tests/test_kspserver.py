@@ -269,6 +269,16 @@ def test_many_clients_at_once(server):
     _still_serving(server)
 
 
+def test_stop_closes_every_client_connection():
+    s = KRPCServer(rpc_port=0, stream_port=0).start()
+    conn = _connect(s)
+    conn.space_center.load("pe1_i4_init")
+    s.stop()
+    with pytest.raises(OSError):
+        conn.space_center.ut
+    s.stop()  # twice is fine
+
+
 def test_time_scale_runs_mission_time_faster():
     with KRPCServer(rpc_port=0, stream_port=0, time_scale=10.0) as fast:
         with _connect(fast) as conn:
