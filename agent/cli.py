@@ -196,6 +196,9 @@ def _run(args: argparse.Namespace) -> int:
                               episode_timeout=args.timeout or 240.0, scenario=args.scenario,
                               text_chars=args.text_chars)
     out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
+    from agent.compare.store import AppendError, append_line, repair
+
+    repair(out / "results.jsonl")  # a line cut by a killed run: the next one must not glue onto it
     con = console()
     for option in getattr(getattr(operator, "backend", None), "not_applicable", ()):
         con.print(f"note: --{option.replace('_', '-')} does not apply to a remote model (it runs on the server's "
@@ -236,8 +239,10 @@ def _run(args: argparse.Namespace) -> int:
                                      scenario=args.scenario, on_update=lambda u: live.update(status_line(u)),
                                      cost_model=cost_model, action_duration=duration)
         (folder / "result.json").write_text(json.dumps(tr.plain(result.to_dict(), secrets()), indent=2))
-        with open(out / "results.jsonl", "a") as f:
-            f.write(tr.to_json_line(result.to_dict()))
+        try:
+            append_line(out / "results.jsonl", tr.to_json_line(result.to_dict()))  # whole, or not at all
+        except AppendError as exc:
+            raise UsageError(f"{exc}; the transcript {transcript} is kept") from None
         plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
         results.append(result)
         if result.latency_fit:

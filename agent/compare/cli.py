@@ -28,6 +28,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
     p.add_argument("--executor", choices=("local", "ray"),
                    help="where batches run: this machine's processes (default) or a Ray cluster; overrides the study's")
+    p.add_argument("--force", action="store_true",
+                   help="resume into --out although the study changed since its records: the changed cells fly "
+                        "beside the old ones, under keys of their own")
+    p.add_argument("--allow-dirty", action="store_true",
+                   help="write a results folder inside the repository from uncommitted code (scratch work; its "
+                        "records say +dirty)")
     p.add_argument("--address", help="the Ray cluster to use, as `ray start --head` prints it (e.g. 10.0.0.1:6379, "
                                      "or auto); implies --executor ray; without it Ray starts a private local cluster")
 
@@ -111,6 +117,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
+    from agent.compare.environment import dirty_tree_error
+
+    why = None if args.allow_dirty else dirty_tree_error(out)
+    if why:
+        raise StudyError(why)
     if args.top is not None:
         study = _top_cells(study, out, args.top)
     if args.calibrate_only:
@@ -127,6 +138,14 @@ def run(args: argparse.Namespace) -> int:
     kind = args.executor or ("ray" if args.address else study.executor)
     if args.address and kind != "ray":
         raise StudyError(f"--address {args.address} is for the Ray executor; drop --executor local or the address")
+    from agent.compare.limits import usable_cores
+
+    if kind == "local":  # a batch pinned to more cores than this machine has would not run as its profile says
+        cores = len(usable_cores())
+        for profile in {j.profile for j in study.jobs}:
+            if profile.threads > cores:
+                raise StudyError(f"{study.path}: profile {profile.name!r} asks {profile.threads} threads a batch; this machine has "
+                                 f"{cores} usable cores: give fewer threads (0 = all), or --executor ray on bigger nodes")
     executor = make_executor(kind, address=args.address, workers=args.workers)
     from agent.compare.executor import max_workers
 
@@ -152,8 +171,25 @@ def run(args: argparse.Namespace) -> int:
                     last += f", score {score:,.1f}"
             progress.update(task, completed=done, total=total, last=last)
 
-        run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress,
-                  executor=executor)
+        try:
+            store = run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress,
+                              executor=executor, force=args.force)
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the workers stopped, the records are whole
+            import sys
+
+            progress.stop()
+            print(exc if str(exc).startswith("interrupted") else "interrupted: the records written so far are kept; "
+                  "run the same command again to resume", file=sys.stderr)
+            return 130
     path = write_report(out, title=study.name, metric=args.metric)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
+    from agent.compare.runner import errors
+
+    failed = errors(study, store)
+    if failed:
+        import sys
+
+        print(f"{failed} of {len(study.jobs)} episodes ended in error (the error column of {out / 'results.csv'} "
+              "says why); a rerun retries them", file=sys.stderr)
+        return 1
     return 0

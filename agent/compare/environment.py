@@ -42,23 +42,67 @@ def versions() -> dict[str, str | None]:
 DATA_DIRS = ("results", "runs")
 
 
+def source_root() -> Path:
+    """The folder holding this code's checkout (the repository, when it is one)."""
+    return Path(__file__).resolve().parents[2]
+
+
+def uncommitted(root: Path | None = None) -> list[str] | None:
+    """The tracked files with uncommitted changes outside DATA_DIRS (`git status` lines), or None
+    when `root` is not a git checkout."""
+    root = root or source_root()
+    try:
+        if subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, timeout=10).returncode != 0:
+            return None
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                 *(f":(exclude){d}" for d in DATA_DIRS)],
+                                cwd=root, capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return [line.strip() for line in status.splitlines() if line.strip()]
+
+
 def commit(root: Path | None = None) -> str | None:
     """The source tree's git commit (with "+dirty" when its code has uncommitted changes), or None.
 
     Changes under DATA_DIRS do not count: otherwise a study's own first record would mark every
     later one dirty."""
-    root = root or Path(__file__).resolve().parents[2]
+    root = root or source_root()
     try:
         head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
                               text=True, timeout=10)
-        if head.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                *(f":(exclude){d}" for d in DATA_DIRS)],
-                               cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
+    dirty = uncommitted(root)
+    if head.returncode != 0 or dirty is None:
+        return None
     return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
+def dirty_tree_error(out: Path, root: Path | None = None) -> str | None:
+    """Why `out` may not be written from this tree, or None: a results folder inside the
+    repository (not one git ignores) holds records that name a commit, so they come from a clean
+    tree (changes under DATA_DIRS aside)."""
+    root = (root or source_root()).resolve()
+    where = Path(out).resolve()
+    try:
+        where.relative_to(root)
+    except ValueError:
+        return None  # outside the repository: scratch, whatever the tree
+    try:  # a folder git ignores (runs/, the default) is scratch too: its records are never committed
+        if subprocess.run(["git", "check-ignore", "-q", str(where)], cwd=root, capture_output=True,
+                          timeout=10).returncode == 0:
+            return None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    changed = uncommitted(root)
+    if not changed:
+        return None
+    shown = ", ".join(line.split(maxsplit=1)[-1] for line in changed[:3]) + (f" and {len(changed) - 3} more"
+                                                                               if len(changed) > 3 else "")
+    return (f"{out} is inside the repository and its code has uncommitted changes ({shown}): records written there "
+            "must come from a commit; commit first, or give --out outside the repository, or --allow-dirty for "
+            "scratch work")
 
 
 def describe() -> dict[str, Any]:

@@ -41,6 +41,10 @@ def exit_reason(code: int | None) -> str:
             return f"killed by {signal.Signals(-code).name}"
         except ValueError:
             return f"killed by signal {-code}"
+    from agent.compare.worker import STOPPED_EXIT
+
+    if code == STOPPED_EXIT:
+        return "stopped by Ctrl-C or SIGTERM"
     return f"exited with code {code}"
 
 
@@ -80,6 +84,11 @@ class Executor(ABC):
     def describe(self) -> dict[str, Any]:
         """For the results: which executor ran the episodes."""
         return {"executor": self.name}
+
+    def stop(self) -> None:
+        """Ask what runs to end after its current decision (Ctrl-C); `poll` then reports the ends.
+        An executor that cannot ask stops it now."""
+        self.close()
 
     def close(self) -> None:
         """Stop whatever still runs (idempotent)."""
@@ -153,8 +162,14 @@ class LocalExecutor(Executor):
             if ev:
                 out.append(ev)
 
+    def stop(self) -> None:
+        for p in self._procs.values():
+            if p.is_alive():
+                p.terminate()  # SIGTERM: the worker stops after its current decision (worker.Stopped)
+
     def close(self) -> None:
         for p in self._procs.values():
             if p.is_alive():
-                p.terminate()
+                p.kill()  # a worker takes SIGTERM as "stop soon"; closing means now
+                p.join(timeout=5)
         self._procs.clear()

@@ -42,6 +42,21 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def peak_address_space() -> int | None:
+    """The most address space this process has mapped so far, bytes (Linux's VmPeak; None elsewhere).
+
+    What RLIMIT_AS caps: under a cap it never exceeds the cap, so a peak above it after the cap is
+    lifted was mapped since, by whatever ran uncapped."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmPeak:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def lock_dir() -> Path:
     """Where core leases live on this machine ($LSO_CORE_LOCKS, else the temp folder)."""
     return Path(os.environ.get("LSO_CORE_LOCKS") or Path(tempfile.gettempdir()) / "llm-spacecraft-operator-cores")

@@ -103,7 +103,8 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
     groups: dict[tuple[str, str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for rec in records:
         job = rec["job"]
-        groups[(job["scenario"], job["subject"], job["strategy"], job_mode(job), job["profile"]["name"])].append(rec)
+        strategy = job["strategy"] + (f"~{job['variant']}" if job.get("variant") else "")  # a --force cell: apart
+        groups[(job["scenario"], job["subject"], strategy, job_mode(job), job["profile"]["name"])].append(rec)
     out: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for (scenario, subject, strategy, mode, profile), recs in sorted(groups.items()):
         ok = [r for r in recs if r["status"] == "ok"]

@@ -43,6 +43,11 @@ TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines",
 SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
 CALIBRATION_KEYS = {"dir", "workload"}
 EXECUTORS = ("local", "ray")
+BACKENDS = ("llamacpp", "hf", "openai")
+MAX_THREADS = 1024
+MIN_MEMORY_GIB = 0.25  # Python, numpy and the simulator alone map about 0.5 GiB
+MAX_N_CTX = 1 << 20
+MAX_SEEDS = 100_000
 
 
 class StudyError(ValueError):
@@ -78,6 +83,9 @@ class Job:
     base_url: str | None = None  # an OpenAI-compatible server for the openai backend
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    # "": the cell as the study names it. `agent compare --force` over records flown with other
+    # settings gives the changed cell a variant (a digest of its settings), so it flies beside the old.
+    variant: str = ""
 
     @property
     def subject(self) -> str:
@@ -94,14 +102,16 @@ class Job:
     @property
     def group(self) -> tuple[str, str, str, str]:
         """Episodes that share one loaded model (and one worker process)."""
-        return (self.subject, self.strategy if self.mode == "constrained" else f"{self.strategy}/{self.mode}",
-                self.profile.name, self.game)
+        strategy = self.strategy if self.mode == "constrained" else f"{self.strategy}/{self.mode}"
+        return (self.subject, f"{strategy}~{self.variant}" if self.variant else strategy, self.profile.name, self.game)
 
     @property
     def key(self) -> str:
         """Unique within a study and stable across reruns: what resume matches on. The default
         mode is left out, so results made before modes were an axis keep their keys (and the game,
-        which the scenario names)."""
+        which the scenario names). What else changes a result ([run], [env], the profile's values,
+        the model file) is not in the key but checked against the record on resume
+        (`runner.changes`), so old records keep their keys."""
         return "|".join([*self.group[:3], self.scenario, str(self.seed)])
 
     def to_dict(self) -> dict[str, Any]:
@@ -146,6 +156,13 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
     _require(isinstance(merged["threads"], int) and merged["threads"] >= 0, where, f"profile {name!r}: threads must be an integer >= 0 (0 = all cores)")
     _require(isinstance(merged["memory_gib"], (int, float)) and merged["memory_gib"] >= 0, where, f"profile {name!r}: memory_gib must be a number >= 0 (0 = no cap)")
     _require(isinstance(merged["n_ctx"], int) and merged["n_ctx"] >= 256, where, f"profile {name!r}: n_ctx must be an integer >= 256")
+    # absurd resources: no flight computer or node has them, and each would fail every episode
+    _require(merged["threads"] <= MAX_THREADS, where, f"profile {name!r}: threads {merged['threads']} is more than "
+                                                      f"{MAX_THREADS}; give the cores one batch runs on (0 = all)")
+    _require(not 0 < merged["memory_gib"] < MIN_MEMORY_GIB, where,
+             f"profile {name!r}: memory_gib {merged['memory_gib']:g} is below {MIN_MEMORY_GIB:g} GiB, less than a "
+             "worker process maps before any model (0 = no cap)")
+    _require(merged["n_ctx"] <= MAX_N_CTX, where, f"profile {name!r}: n_ctx {merged['n_ctx']} is more than {MAX_N_CTX:,}")
     from agent.loop import check_latency
 
     try:
@@ -160,10 +177,44 @@ def _seeds(value: Any, where: str, what: str) -> list[int]:
     """A seed count (0..N-1) or an explicit list."""
     if isinstance(value, int) and not isinstance(value, bool):
         _require(value >= 1, where, f"{what} must be >= 1 (a count) or a list of integers")
+        _require(value <= MAX_SEEDS, where, f"{what} {value:,} is more than {MAX_SEEDS:,} episodes a cell")
         return list(range(value))
     _require(isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool) for s in value),
              where, f"{what} must be a count or a list of integers")
     return list(value)
+
+
+def _check_run(run: dict[str, Any], where: str) -> None:
+    """[run]'s values, checked before anything flies (a worker would fail every episode on them)."""
+    from agent.build import MODES
+    from agent.loop import MAX_STEP
+
+    def number(key: str, ok: Any, what: str) -> None:
+        v = run.get(key)
+        if v is not None:
+            _require(isinstance(v, (int, float)) and not isinstance(v, bool) and ok(v), where, f"[run] {key} = {v!r}: {what}")
+
+    number("interval", lambda v: 0 < v < float("inf"), "must be a positive number of seconds")
+    number("burn", lambda v: 0 < v < float("inf"), "must be a positive number of seconds (leave it out for no limit)")
+    number("action_duration", lambda v: 0 < v <= MAX_STEP, f"must be seconds in (0, {MAX_STEP:g}]")
+    number("temperature", lambda v: v >= 0, "must be >= 0")
+    for key in ("max_tokens", "text_chars"):
+        number(key, lambda v: isinstance(v, int) and v >= 1, "must be an integer >= 1")
+    _require(run.get("on_failure", "coast") in ("coast", "hold"), where,
+             f"[run] on_failure = {run.get('on_failure')!r}: choose coast or hold")
+    _require(run.get("mode", "constrained") in MODES, where, f"[run] mode = {run.get('mode')!r}: choose from {', '.join(MODES)}")
+
+
+def _check_model(name: Any, backend: str | None, base_url: str | None, where: str) -> None:
+    """A model the registry knows (on a backend it runs on), or a path or id with its backend named."""
+    import backends
+    from backends import BackendError
+
+    _require(isinstance(name, str) and name, where, f"model {name!r}: give a models.toml name, a GGUF path or an id")
+    try:
+        backends.engine_for(name, backend, base_url=base_url)
+    except BackendError as exc:
+        raise StudyError(f"{where}: model {name!r}: {exc}") from None
 
 
 def build(data: dict[str, Any], where: str = "<study>") -> Study:
@@ -211,8 +262,14 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
             raise StudyError(f"{where}: {exc}") from None
     run = data.get("run", {})
     _require(isinstance(run, dict) and not (set(run) - RUN_KEYS), where, f"[run] allows only {', '.join(sorted(RUN_KEYS))}")
+    _check_run(run, where)
     env = data.get("env", {})
     _require(isinstance(env, dict), where, "[env] must be a table of simulator options")
+    for sc in scenarios:  # each game takes its own options: build the env once, as a worker will
+        try:
+            sim.make(sc, **env)
+        except (TypeError, ValueError) as exc:
+            raise StudyError(f"{where}: [env] for {sc}: {exc}") from None
     calibration = data.get("calibration", {})
     _require(isinstance(calibration, dict) and not (set(calibration) - CALIBRATION_KEYS), where,
              f"[calibration] allows only {', '.join(sorted(CALIBRATION_KEYS))}")
@@ -237,6 +294,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                             "base_url = ..., seeds = ... }")
             _require(m.get("base_url") is None or m.get("backend") == "openai", where,
                      f"model {m['name']!r}: base_url needs backend = \"openai\" (an OpenAI-compatible server)")
+            _require(m.get("backend") is None or m.get("backend") in BACKENDS, where,
+                     f"model {m['name']!r}: unknown backend {m.get('backend')!r}; choose from {', '.join(BACKENDS)}")
             mp = m.get("profile", pname)
             _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
             # a model's own strategies (a tuned model flies the prompt it was trained on)
@@ -250,6 +309,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                     raise StudyError(f"{where}: model {m['name']!r}: {exc}") from None
             own_seeds = _seeds(m["seeds"], where, f"model {m['name']!r}: seeds") if "seeds" in m else seeds
             models.append((m["name"], m.get("backend"), profiles[mp], own, m.get("base_url"), own_seeds))
+    for name, backend, _, _, base_url, _ in models:
+        _check_model(name, backend, base_url, where)
     baselines = data.get("baselines", [])
     for b in baselines:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")

@@ -6,24 +6,50 @@ flies it (fetched and checked against its sha256 where the entry allows), the pr
 cores of its own, its address space is capped before the model loads, and one record per episode
 goes to `emit` the moment the episode ends. A model too big for the cap fails here, in its own
 process, and becomes `out_of_memory` rows only when loading it again without the cap succeeds
-(the evidence); any other failure is an `error` row that says why, and the study goes on.
+(the evidence) and the failure was a memory error; any other failure is an `error` row that says
+why, and the study goes on. Ctrl-C or SIGTERM does not kill a worker mid-write: it stops after
+the decision under way (that episode is left for the rerun) and sends no row for what it did
+not fly.
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import importlib
 import os
+import re
+import signal
 import socket
+import sys
 import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from agent.compare.limits import claim_cores, lift_memory_cap, limit_memory, peak_rss_mb
+from agent.compare.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
 
 Emit = Callable[[dict[str, Any]], None]
 NOT_APPLICABLE_REMOTE = ["threads", "memory_gib"]  # a served model runs on the server's compute
+STOPPED_EXIT = 75  # the exit status of a worker told to stop (executor.exit_reason says so)
+_stop: list[int] = []  # the signals that asked this process to stop
+# What allocators say when they are refused (Python, llama.cpp and ggml, torch, the C library).
+_MEMORY_WORDS = re.compile(r"out of memory|cannot allocate memory|can't allocate memory|failed to allocate|"
+                           r"unable to allocate|bad_alloc|\bENOMEM\b|mmap failed|failed to mmap", re.IGNORECASE)
+
+
+class Stopped(BaseException):
+    """Raised in an episode after the decision under way once the worker was told to stop; a
+    BaseException so that no `except Exception` turns it into a row."""
+
+
+def _on_stop(signum: int, frame: Any) -> None:
+    _stop.append(signum)
+
+
+def stopping() -> bool:
+    """Whether Ctrl-C or SIGTERM asked this worker to stop."""
+    return bool(_stop)
 
 
 def die_with_parent() -> None:
@@ -40,12 +66,16 @@ def die_with_parent() -> None:
 def batch_main(spec: dict[str, Any], queue: Any, parent_pid: int) -> None:
     """Entry point of a spawned batch process: records go to `queue` (a multiprocessing queue)."""
     die_with_parent()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # stop between decisions, never mid-load or mid-write
+        signal.signal(sig, _on_stop)
     if os.getppid() != parent_pid:  # the parent died before the death signal was armed
         return
     # Start the queue's feeder thread (and its stack) before the cap, so a worker over its cap
     # can still say why.
     queue.put({"hello": os.getpid()})
     run_batch(spec, queue.put, alive=lambda: os.getppid() == parent_pid)
+    if stopping():
+        sys.exit(STOPPED_EXIT)
 
 
 def transcript_name(key: str) -> str:
@@ -136,17 +166,40 @@ def resolve_model(job: dict[str, Any], driver: dict[str, Any]) -> bool:
     return False
 
 
-def _load_failure(exc: BaseException, job: dict[str, Any], gib: float) -> tuple[str, str]:
-    """(status, error) for a model that did not load under the cap: out_of_memory needs evidence."""
+def is_memory_error(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is an allocation refused: a MemoryError, or an engine's
+    error saying so (llama.cpp's and torch's are RuntimeError or ValueError with these words)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, MemoryError) or _MEMORY_WORDS.search(str(e)):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _load_failure(exc: Exception, job: dict[str, Any], gib: float, *, loading: bool) -> tuple[str, str]:
+    """(status, error) for a batch that failed under a cap before its episodes: out_of_memory needs
+    evidence that the cap was the cause. The model must load without the cap, and the failure must
+    be a memory error: one that says so, or (`loading`: the model's own load failed; llama.cpp says
+    only "Failed to create llama_context") a load that maps more than the cap once it is lifted.
+    Anything else (a prepare step that failed, a broken file) is an `error` saying what happened."""
     error = f"{type(exc).__name__}: {exc}"[:500]
-    if gib <= 0:
+    said = is_memory_error(exc)
+    if gib <= 0 or not (said or loading):
         return "error", error
     lift_memory_cap()
+    gc.collect()  # what the failed attempt left, before the second load is measured
     try:
         _operator(job)
-    except BaseException as again:  # noqa: BLE001 - broken without the cap too: say what is wrong
+    except Exception as again:  # noqa: BLE001 - broken without the cap too: say what is wrong
         return "error", f"{type(again).__name__}: {again}"[:500]
-    return "out_of_memory", f"does not fit in {gib:g} GiB (it loads without the cap): {error}"
+    peak = peak_address_space()
+    if not said and (peak is None or peak <= gib * 2**30):
+        return "error", error  # it fits in the cap: something other than memory failed
+    mapped = f"; without the cap it maps {peak / 2**30:.2f} GiB" if peak and peak > gib * 2**30 else ""
+    return "out_of_memory", f"does not fit in {gib:g} GiB (it loads without the cap): {error}{mapped}"[:600]
 
 
 def _transcripts(out_dir: str, study: str) -> tuple[Path, Path]:
@@ -206,7 +259,7 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
     try:
         use_registry(spec.get("registry"))
         state["remote"] = resolve_model(first, spec.get("driver", {}))
-    except BaseException as exc:  # noqa: BLE001 - a model that cannot be had here is a row, not a hung study
+    except Exception as exc:  # noqa: BLE001 - a model that cannot be had here is a row, not a hung study
         for job in jobs:
             send(job, "error", error=f"{type(exc).__name__}: {exc}"[:500])
         return
@@ -223,11 +276,17 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
         load_start = time.perf_counter()
         operator = _operator(first)
         load_s = time.perf_counter() - load_start
+    except Exception as exc:  # noqa: BLE001 - every failure becomes a row, the study goes on
+        status, error = _load_failure(exc, first, gib, loading=True)
+        for job in jobs:
+            send(job, status, error=error)
+        return
+    try:
         info = operator.describe()
         prepare = _prepare(spec.get("prepare"))
         extra = {"calibration": prepare(operator, first)} if prepare else {}
-    except BaseException as exc:  # noqa: BLE001 - every failure becomes a row, the study goes on
-        status, error = _load_failure(exc, first, gib)
+    except Exception as exc:  # noqa: BLE001 - a prepare step that failed (a calibration) is a row too
+        status, error = _load_failure(exc, first, gib, loading=False)
         for job in jobs:
             send(job, status, error=error)
         return
@@ -243,9 +302,13 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
         cost_model = CostModel.from_dict(cost_data)
         state["cost_model"] = {"file": cost_data.get("file"), "dir": cost_data.get("dir"), "digest": cost_model.digest()}
 
+    def between_steps(update: dict[str, Any]) -> None:
+        if stopping():  # told to stop: the decision under way is in the transcript; leave the episode
+            raise Stopped
+
     folder, root = _transcripts(spec["out_dir"], spec.get("study", "study"))
     for i, job in enumerate(jobs):
-        if not alive():  # the study was killed: stop, do not orphan work
+        if not alive() or stopping():  # the study was killed or stopped: do not orphan work
             return
         transcript = folder / transcript_name(job["key"])
         transcript.unlink(missing_ok=True)
@@ -259,8 +322,10 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
                                  action_duration=float(run.get("action_duration", DEFAULT_ACTION_DURATION)),
                                  burn=run.get("burn"), latency=latency,
                                  on_failure=run.get("on_failure", "coast"), transcript=transcript,
-                                 scenario=job["scenario"], cost_model=cost_model)
-        except BaseException as exc:  # noqa: BLE001
+                                 scenario=job["scenario"], cost_model=cost_model, on_update=between_steps)
+        except Stopped:
+            return
+        except Exception as exc:  # noqa: BLE001 - an episode's failure is its row; the batch goes on
             # an allocation refused under the cap, or torch saying so (a RuntimeError, with or without a cap)
             oom = is_out_of_memory(exc) and (gib > 0 or type(exc) is not MemoryError)
             send(job, "out_of_memory" if oom else "error", error=f"{type(exc).__name__}: {exc}"[:500],

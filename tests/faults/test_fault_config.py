@@ -28,6 +28,22 @@ STUDIES = [
     ('scenarios = ["pe1_e1_i3"]\nmodels = [{ name = "x", base_url = "http://127.0.0.1:1/v1" }]\n',
      "base_url needs backend = \"openai\""),
     ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\n[run]\nspeed = 2\n', "[run] allows only"),
+    # checked whole before anything flies (each of these once made every row an error and exit 0)
+    ('scenarios = ["pe1_e1_i3"]\nmodels = ["smollm2-13m"]\n', "model 'smollm2-13m': 'smollm2-13m' is not a model in"),
+    ('scenarios = ["pe1_e1_i3"]\nmodels = [{ name = "smollm2-135m", backend = "llama" }]\n',
+     "model 'smollm2-135m': unknown backend 'llama'; choose from llamacpp, hf, openai"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\n[env]\nepisode_timout = 60\n', "[env] for pe1_e1_i3: "),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\n[run]\ninterval = -5\n',
+     "[run] interval = -5: must be a positive number of seconds"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\n[run]\non_failure = "drift"\n', "choose coast or hold"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\nprofile = "p"\n[profiles.p]\nmemory_gib = 0.01\n',
+     "memory_gib 0.01 is below 0.25 GiB"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\nprofile = "p"\n[profiles.p]\nthreads = 100000\n',
+     "threads 100000 is more than 1024"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\nprofile = "p"\n[profiles.p]\nn_ctx = 1000000000\n',
+     "n_ctx 1000000000 is more than"),
+    ('scenarios = ["pe1_e1_i3"]\nbaselines = ["naive"]\nprofile = "p"\n[profiles.p]\nthreads = 1024\n',
+     "profile 'p' asks 1024 threads a batch; this machine has"),
     (b"\xff\xfe", "not valid TOML"),
 ]
 
