@@ -70,7 +70,8 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
                    n_ctx: int | None = None, max_tokens: int | None = None, temperature: float = 0.0,
                    seed: int | None = 0, base_url: str | None = None, episode_timeout: float = 240.0,
                    policy_options: dict[str, Any] | None = None, scenario: str | None = None,
-                   game: str | None = None, text_chars: int = DEFAULT_TEXT_CHARS) -> Any:
+                   game: str | None = None, text_chars: int = DEFAULT_TEXT_CHARS, api_key_env: str | None = None,
+                   allow_insecure: bool = False, sha256: str | None = None) -> Any:
     """An operator from CLI-style choices: a baseline policy, or a model behind a backend.
 
     `model` None: `default_model(game, strategy)`.
@@ -78,6 +79,8 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     else `default_strategy(game)`. `mode` None: `default_mode(strategy, model, game)`. `scenario` (or `game`:
     pe1, lbg1, sb1) picks the KSPDG game it flies; pe1 when neither is given. `mode` "text" is
     constrained decoding with a line of free text (at most `text_chars`) before the call.
+    `api_key_env` / `allow_insecure`: the key a `base_url` is sent, and whether over plain http to
+    another host (the openai engine); `sha256`: what a model given by path must hash to.
     """
     from agent import games
 
@@ -106,7 +109,8 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
         mode = default_mode(strat, model, game.name)
     games.check_strategy(strat, game)
 
-    overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url}.items() if v is not None}
+    overrides = {k: v for k, v in {"threads": threads, "n_ctx": n_ctx, "base_url": base_url, "api_key_env": api_key_env,
+                                   "allow_insecure": allow_insecure or None, "sha256": sha256}.items() if v is not None}
     engine = backends.load(model, backend=backend, mode="constrained" if mode == "text" else mode,
                            **overrides)
     return LLMOperator(engine, strat, max_tokens=max_tokens, temperature=temperature, seed=seed, game=game,

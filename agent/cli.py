@@ -78,7 +78,13 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--n-ctx", type=int, help="context length (for a remote model: the prompt budget)")
     run.add_argument("--max-tokens", type=int, help="reply token cap")
     run.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (default %(default)s: greedy)")
-    run.add_argument("--base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8080/v1")
+    run.add_argument("--base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8080/v1 (sent no API key "
+                     "unless --api-key-env names one)")
+    run.add_argument("--api-key-env", metavar="VAR", help="send the key in this environment variable to --base-url")
+    run.add_argument("--allow-insecure", action="store_true",
+                     help="allow sending that key over plain http to a host other than this machine")
+    run.add_argument("--sha256", help="the sha256 a model given as a path must have (default: the one recorded on "
+                     "its first use)")
     run.add_argument("--out", help="folder for transcripts, results and plots (default runs/<time>)")
     run.add_argument("--timeout", type=float, help="episode timeout in mission seconds (default KSPDG's 240)")
     run.add_argument("--quiet", action="store_true", help="no live line")
@@ -194,7 +200,8 @@ def _run(args: argparse.Namespace) -> int:
                               mode=args.mode, threads=args.threads, n_ctx=args.n_ctx, max_tokens=args.max_tokens,
                               temperature=args.temperature, base_url=args.base_url,
                               episode_timeout=args.timeout or 240.0, scenario=args.scenario,
-                              text_chars=args.text_chars)
+                              text_chars=args.text_chars, api_key_env=args.api_key_env,
+                              allow_insecure=args.allow_insecure, sha256=args.sha256)
     out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
     from agent.compare.store import AppendError, append_line, repair
 

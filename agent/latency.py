@@ -133,7 +133,9 @@ class CostModel:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".partial")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        from backends.secrets import redact
+
+        tmp.write_text(redact(json.dumps(self.to_dict(), indent=1)) + "\n")  # a calibration file is written: no keys
         tmp.replace(p)
         return p
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from backends.base import PROFILE_OPTIONS, Backend, BackendError, ContextOverflowError, Decision
-from backends.registry import (ModelEntry, adapter_path, fetch_model, get_entry, hf_adapter_path, list_models,
-                               load_registry, model_path, models_toml_path, verify_models)
+from backends.registry import (ModelEntry, adapter_path, checked_digest, fetch_model, get_entry, hf_adapter_path,
+                               list_models, load_registry, model_path, models_toml_path, verify_models)
 
 __all__ = ["load", "engine_for", "Backend", "Decision", "BackendError", "ContextOverflowError", "BACKENDS", "register_backend", "backend_class",
            "list_models", "fetch_model", "verify_models", "load_registry", "get_entry", "ModelEntry",
@@ -54,10 +54,16 @@ def _from_entry(entry: ModelEntry, backend: str, mode: str, overrides: dict[str,
     cls = backend_class(backend)
     if backend == "openai":
         remote = overrides.pop("model", None) or entry.model or entry.name
-        kwargs = {"model_name": entry.name, "mode": mode, "base_url": entry.base_url, "api_key_env": entry.api_key_env,
-                  "n_ctx": entry.context_length}
+        # the entry's key goes only to the entry's host: another base_url (a study's, the CLI's) gets
+        # the key its user names (api_key_env) or none
+        other_host = overrides.get("base_url") not in (None, entry.base_url)
+        kwargs = {"model_name": entry.name, "mode": mode, "base_url": entry.base_url,
+                  "api_key_env": None if other_host else entry.api_key_env, "n_ctx": entry.context_length}
         kwargs.update(overrides)
         return cls(remote, **kwargs)
+    if "sha256" in overrides:
+        raise BackendError(f"model '{entry.name}' is a models.toml entry: its sha256 is the entry's; --sha256 is for a "
+                           "model given by path")
     path = model_path(entry)
     kwargs = {"model_name": entry.name, "mode": mode, "threads": entry.threads, "chat_format": entry.chat_format,
               "n_ctx": entry.n_ctx or min(entry.context_length, 4096), "sha256": entry.sha256}
@@ -111,6 +117,8 @@ def load(spec: str | os.PathLike, *, backend: str | None = None, mode: str = "co
 
 def _build(cls: type[Backend], spec_s: str, backend: str, mode: str, overrides: dict[str, Any]) -> Backend:
     registry = load_registry()
+    if backend == "openai" and "sha256" in overrides:
+        raise BackendError("--sha256 checks a model file given by path; a served model has no file here")
     if spec_s in registry:
         entry = registry[spec_s]
         if backend == "openai" and entry.is_local:
@@ -123,4 +131,8 @@ def _build(cls: type[Backend], spec_s: str, backend: str, mode: str, overrides: 
     if not path.exists():
         raise BackendError(f"model file not found: {path}; check the path, or use a models.toml entry "
                            f"({', '.join(n for n, e in registry.items() if e.is_local)})")
+    # no entry to check it against: the sha256 given (--sha256), else the one recorded on its first use
+    digest = checked_digest(path, overrides.pop("sha256", None), what="model")
+    if backend in ("llamacpp", "hf"):
+        overrides["sha256"] = digest  # described in the results
     return cls(path, mode=mode, **overrides)

@@ -2,13 +2,19 @@
 
 Modes: "tools" (function calling as in the paper, tool_choice forcing the function; the default
 constrained mode), "json_schema" (strict structured output), "grammar" (llama.cpp server's
-`grammar` field: the GBNF itself), "free" (plain text + the tolerant parser). The API key comes
-from $OPENAI_API_KEY (or the entry's api_key_env) and is never logged, described or repr'd;
-a local base_url gets a placeholder key. Timeouts and bounded retries with backoff are the SDK's.
+`grammar` field: the GBNF itself), "free" (plain text + the tolerant parser). Timeouts and bounded
+retries with backoff are the SDK's.
+
+Which key goes where: with no base_url (OpenAI's API) the key in `api_key_env` (default
+$OPENAI_API_KEY); a base_url gets only the key its user names with `api_key_env` (the models.toml
+entry that names the host, or `--api-key-env`), else a placeholder: a study file naming a host
+cannot make the user's key go there. A key never goes over plain http to a host other than this
+machine unless `allow_insecure`, and a base_url carrying credentials itself (`user:pass@`,
+`?api_key=`) is refused: keys live in environment variables, which every written file is
+redacted of. The key is never logged, described or repr'd.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -19,6 +25,7 @@ from urllib.parse import urlparse
 from backends.base import Backend, BackendError, ContextOverflowError, Decision, Message, parse_reply
 from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
+from grammars.actions import loads_reply
 
 try:
     import openai
@@ -28,7 +35,8 @@ except ImportError as exc:  # pragma: no cover - depends on the install
 __all__ = ["OpenAIBackend", "MODES"]
 
 MODES = ("tools", "json_schema", "grammar", "free")
-_LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "0.0.0.0"}
+NO_KEY = "no-key"  # what a server is sent when it is given no key (the SDK needs a value)
+_CREDENTIAL_QUERY = re.compile(r"(?i)(?:^|&)(?:api[_-]?key|apikey|key|token|access[_-]?token|secret|password|sig)=")
 # how servers word a prompt over the context (OpenAI, llama-cpp-python, vLLM, llama.cpp's server)
 _CONTEXT_WORDS = re.compile(r"context length|context window|maximum context|exceeds? the context|too many tokens", re.I)
 
@@ -41,8 +49,9 @@ class OpenAIBackend(Backend):
     profile_options = ("n_ctx",)  # the prompt budget applies; threads belong to the server
 
     def __init__(self, model: str, *, model_name: str | None = None, mode: str = "constrained",
-                 base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY", timeout: float = 30.0,
-                 max_retries: int = 2, n_ctx: int | None = None, json_schema_style: str = "auto") -> None:
+                 base_url: str | None = None, api_key_env: str | None = None, timeout: float = 30.0,
+                 max_retries: int = 2, n_ctx: int | None = None, json_schema_style: str = "auto",
+                 allow_insecure: bool = False) -> None:
         mode = "tools" if mode == "constrained" else mode
         if mode not in MODES:
             raise BackendError(f"openai mode must be 'constrained' or one of {', '.join(MODES)}, got {mode!r}")
@@ -51,14 +60,30 @@ class OpenAIBackend(Backend):
         self.timeout, self.max_retries = float(timeout), int(max_retries)
         self.json_schema_style = json_schema_style
         self._n_ctx = int(n_ctx or 16385)
+        key = self._key(base_url, api_key_env, allow_insecure)
+        self._client = openai.OpenAI(api_key=key, base_url=base_url, timeout=self.timeout, max_retries=self.max_retries)
+
+    @staticmethod
+    def _key(base_url: str | None, api_key_env: str | None, allow_insecure: bool) -> str:
+        """The key to send to `base_url` under the rules in the module's docstring (a placeholder: none)."""
+        if base_url is not None:
+            check_base_url(base_url)
+        if base_url is None and api_key_env is None:
+            api_key_env = "OPENAI_API_KEY"  # OpenAI's own API: its usual variable
+        if api_key_env is None:
+            return NO_KEY
         register_key_variable(api_key_env)  # whatever this process writes from now on is redacted of it
         key = os.environ.get(api_key_env)
-        local = base_url is not None and (urlparse(base_url).hostname or "") in _LOCAL_HOSTS
+        url = urlparse(base_url) if base_url is not None else None
+        local = url is not None and is_loopback(url.hostname or "")
         if not key:
-            if not local:
+            if url is None or not local:
                 raise BackendError(f"no API key: set {api_key_env} (or give base_url of a local OpenAI-compatible server)")
-            key = "sk-local-placeholder"
-        self._client = openai.OpenAI(api_key=key, base_url=base_url, timeout=self.timeout, max_retries=self.max_retries)
+            return NO_KEY
+        if url is not None and url.scheme == "http" and not local and not allow_insecure:
+            raise BackendError(f"refusing to send {api_key_env} over plain http to {url.hostname}: use https, or "
+                               "--allow-insecure (allow_insecure = true) if that network is yours")
+        return key
 
     @property
     def context_length(self) -> int:
@@ -157,10 +182,7 @@ class OpenAIBackend(Backend):
                     error = f"called {call.function.name!r}, not {fmt.name!r}"
                 else:
                     try:
-                        args = json.loads(text)
-                        action = fmt.from_arguments(args, strict=True)
-                    except json.JSONDecodeError as exc:
-                        error = f"tool arguments are not JSON: {exc}"
+                        action = fmt.from_arguments(loads_reply(text, "tool arguments are"), strict=True)
                     except ParseError as exc:
                         error = exc.reason
         else:
@@ -170,6 +192,31 @@ class OpenAIBackend(Backend):
             error = f"reply cut at max_tokens={max_tokens}: {error}"
         return Decision(text, action, error, latency, prompt_tokens, cached, completion_tokens,
                         info={"finish_reason": choice.finish_reason})
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` is this machine (localhost, 127.0.0.0/8, ::1): a key sent there stays here."""
+    import ipaddress
+
+    if host.lower() in ("localhost", "localhost.localdomain"):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback or host == "0.0.0.0"
+    except ValueError:
+        return False
+
+
+def check_base_url(base_url: str) -> None:
+    """A base_url that carries credentials itself is refused (they would be written wherever the URL
+    is, and sent wherever a study names it): the key belongs in an environment variable."""
+    from backends.secrets import redact
+
+    url = urlparse(base_url)
+    if url.scheme not in ("http", "https") or not url.hostname:
+        raise BackendError(f"base_url {redact(base_url)!r} is not an http(s) URL with a host, e.g. http://127.0.0.1:8080/v1")
+    if url.username is not None or url.password is not None or _CREDENTIAL_QUERY.search(url.query):
+        raise BackendError(f"base_url {redact(base_url)} carries credentials; put the key in an environment variable "
+                           "and name it with --api-key-env (api_key_env in models.toml)")
 
 
 def _short(exc: Exception) -> str:

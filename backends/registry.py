@@ -31,7 +31,7 @@ from backends.base import BackendError
 
 __all__ = ["ModelEntry", "models_toml_path", "load_registry", "get_entry", "cache_dir", "resolve_path",
            "model_path", "adapter_path", "hf_adapter_path", "list_models", "fetch_model", "verify_models",
-           "sha256_file", "BACKEND_NAMES"]
+           "sha256_file", "path_sha256", "checked_digest", "digest_record", "BACKEND_NAMES"]
 
 BACKEND_NAMES = ("llamacpp", "hf", "openai")
 _LOCAL = ("llamacpp", "hf")
@@ -67,6 +67,7 @@ class ModelEntry:
     adapter: str | None = None
     adapter_sha256: str | None = None
     hf_adapter: str | None = None
+    hf_adapter_sha256: str | None = None
     strategy: str | None = None
     quantise_from: str | None = None
     source_file: str = field(default="", compare=False)
@@ -111,6 +112,7 @@ _FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "adapter": ((str,), "a string (a GGUF LoRA file, relative to models.toml)"),
     "adapter_sha256": ((str,), "a 64-character hex string"),
     "hf_adapter": ((str,), "a string (a peft adapter folder, relative to models.toml)"),
+    "hf_adapter_sha256": ((str,), "a 64-character hex string (the folder's digest, backends.registry.path_sha256)"),
     "strategy": ((str,), 'a strategy spec such as "tuned" (the one the model was trained for)'),
     "quantise_from": ((str,), "the name of another [models.NAME] entry, whose file llama.cpp re-quantises"),
 }
@@ -183,8 +185,11 @@ def _inherit(file: str, name: str, table: dict[str, Any], tables: dict[str, Any]
     if not _is_sha(str(table["adapter_sha256"])):
         raise BackendError(f"{where} field 'adapter_sha256' must be a 64-character lowercase hex string, "
                            f"got {table['adapter_sha256']!r}")
+    if "hf_adapter_sha256" in table and not _is_sha(str(table["hf_adapter_sha256"])):
+        raise BackendError(f"{where} field 'hf_adapter_sha256' must be a 64-character lowercase hex string, "
+                           f"got {table['hf_adapter_sha256']!r}")
     inherited = {k: v for k, v in parent.items() if k not in ("description", "notes", "adapter", "adapter_sha256",
-                                                               "hf_adapter", "strategy")}
+                                                               "hf_adapter", "hf_adapter_sha256", "strategy")}
     merged = {**inherited, **table}
     if "hf" in merged.get("backends", []) and "hf_adapter" not in table:
         merged["backends"] = [b for b in merged["backends"] if b != "hf"]  # no peft adapter: llama.cpp only
@@ -346,7 +351,74 @@ def hf_adapter_path(entry: ModelEntry) -> Path | None:
     if not (p / "adapter_config.json").is_file():
         raise BackendError(f"model '{entry.name}': {p} is not a peft adapter folder (no adapter_config.json); "
                            f"fix field 'hf_adapter' in {entry.source_file}")
+    checked_digest(p, entry.hf_adapter_sha256, what=f"model '{entry.name}': peft adapter folder",
+                   fix=f"restore the folder, or update field 'hf_adapter_sha256' in {entry.source_file}")
     return p
+
+
+def path_sha256(path: Path) -> str:
+    """A file's sha256, or a folder's: the sha256 of its files' "relative/path\0sha256\n" lines,
+    sorted by path (so it is the same on every machine and changes with any file's bytes or name)."""
+    path = Path(path)
+    if path.is_file():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in sorted((q for q in path.rglob("*") if q.is_file()), key=lambda q: q.relative_to(path).as_posix()):
+        h.update(f"{f.relative_to(path).as_posix()}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+def _path_fingerprint(path: Path) -> list[Any]:
+    """What identifies the exact bytes of a file or of every file in a folder, without reading them
+    (as `_fingerprint`: the ctime moves with every write, and nothing sets it back)."""
+    files = [path] if path.is_file() else sorted(q for q in path.rglob("*") if q.is_file())
+    out: list[Any] = []
+    for f in files:
+        st = f.stat()
+        out.append([f.relative_to(path).as_posix() if f != path else "", st.st_size, st.st_mtime_ns, st.st_ctime_ns,
+                    st.st_ino])
+    return out
+
+
+def digest_record(path: Path) -> Path:
+    """The small file holding the sha256 of a model or adapter given by path, taken on its first use."""
+    key = hashlib.sha256(str(Path(path).resolve()).encode()).hexdigest()[:24]
+    return cache_dir() / ".digests" / f"{key}.json"
+
+
+def checked_digest(path: str | os.PathLike, expected: str | None = None, *, what: str = "model file",
+                   fix: str = "the wrong or a corrupt file; restore it, or give the sha256 it should have") -> str:
+    """The sha256 of a model file or adapter folder given by path, checked before it is loaded.
+
+    With `expected` (`--sha256`, or an entry's field), the bytes must have it. Without, the digest
+    taken on the first use is recorded (`digest_record`) and every later use must match it, as the
+    registry checks its entries: a file swapped or rewritten in place is refused, not flown.
+    Re-hashing is skipped while the file is the very one hashed before (path, sizes, times, inodes).
+    """
+    p = Path(path).expanduser()
+    rec_path = digest_record(p)
+    try:
+        rec = json.loads(rec_path.read_text())
+    except (OSError, ValueError):
+        rec = None
+    fingerprint = _path_fingerprint(p)
+    same = isinstance(rec, dict) and rec.get("fingerprint") == fingerprint and rec.get("path") == str(p.resolve())
+    if same and (expected is None or rec.get("sha256") == expected):
+        return str(rec["sha256"])
+    got = path_sha256(p)
+    if expected is not None and got != expected:
+        raise BackendError(f"{what} {p} has sha256 {got}, expected {expected}: {fix}")
+    if expected is None and isinstance(rec, dict) and rec.get("sha256") and rec["sha256"] != got:
+        raise BackendError(f"{what} {p} changed since its first use (sha256 {got}, recorded {rec['sha256']} in "
+                           f"{rec_path}); restore it, or if it was replaced on purpose pass --sha256 {got}")
+    try:
+        rec_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = rec_path.with_name(rec_path.name + f".tmp-{os.getpid()}")
+        tmp.write_text(json.dumps({"path": str(p.resolve()), "sha256": got, "fingerprint": fingerprint}))
+        os.replace(tmp, rec_path)
+    except OSError:
+        pass  # a read-only cache: checked against `expected` only, and hashed again next time
+    return got
 
 
 def resolve_path(entry: ModelEntry) -> Path | None:

@@ -3,8 +3,10 @@ on its way to a file or a log (transcripts, results, reports, error lines).
 
 Which variables hold keys: OPENAI_API_KEY, every `api_key_env` of the models.toml in force, and
 any variable an engine registered at run time. Their values are replaced wherever they appear,
-and so is anything shaped like a credential: an `Authorization` header's value, a bearer token,
-an OpenAI-style `sk-...` key.
+whatever their shape, and so is anything shaped like a credential: an auth header's value
+(`Authorization`, `Proxy-Authorization`, `x-api-key`, `api-key`, `x-auth-token`), a bearer token,
+an OpenAI-style `sk-...` key, a URL's `user:password@`, and a key in a query (`?api_key=`,
+`key=`, `token=`, `access_token=`, `secret=`, `password=`).
 """
 from __future__ import annotations
 
@@ -16,11 +18,19 @@ __all__ = ["redact", "secrets", "key_variables", "register_key_variable", "MARK"
 MARK = "[redacted]"
 _REGISTERED = {"OPENAI_API_KEY"}
 _SHAPES = [
-    # Authorization: Bearer xyz / "authorization": "Basic xyz" / authorization=xyz
-    re.compile(r"(?i)(authorization[\"']?\s*[:=]\s*[\"']?)(?:(?:bearer|basic|token)\s+)?[^\s\"',;}]+"),
+    # Authorization: Bearer xyz / "authorization": "Basic xyz" / x-api-key: xyz / "api-key": "xyz"
+    re.compile(r"(?i)((?:proxy-)?authorization[\"']?\s*[:=]\s*[\"']?)(?:(?:bearer|basic|token)\s+)?[^\s\"',;}]+"),
+    re.compile(r"(?i)((?<![\w-])(?:x-)?(?:api-key|auth-token)[\"']?\s*[:=]\s*[\"']?)[^\s\"',;}]+"),
     re.compile(r"(?i)(\bbearer\s+)[A-Za-z0-9._~+/=-]{8,}"),
     re.compile(r"()\bsk-[A-Za-z0-9_-]{16,}"),
+    # scheme://user:password@host (and a token as the user: scheme://token@host)
+    re.compile(r"(?i)(\b[a-z][a-z0-9+.-]*://)[^\s/@\"'<>]+@"),
+    # ?api_key=... &key=... token=... in a URL or a line of text
+    re.compile(r"(?i)((?<![\w-])(?:api[_-]?key|apikey|key|token|access[_-]?token|auth[_-]?token|secret|password|passwd)=)"
+               r"[^\s&#\"',;}]+"),
 ]
+_CHEAP = ("authorization", "bearer", "sk-", "api-key", "auth-token", "://", "key=", "token=", "secret=", "password=",
+          "passwd=")
 MIN_LENGTH = 8  # shorter values would redact ordinary words
 
 
@@ -53,7 +63,7 @@ def redact(text: str, values: list[str] | None = None) -> str:
         if v in text:
             text = text.replace(v, MARK)
     low = text.lower()
-    if "authorization" in low or "bearer" in low or "sk-" in low:  # cheap test first: this runs per record
+    if any(word in low for word in _CHEAP):  # cheap test first: this runs per record
         for shape in _SHAPES:
-            text = shape.sub(lambda m: m.group(1) + MARK, text)
+            text = shape.sub(lambda m: m.group(1) + MARK + ("@" if m.group(0).endswith("@") else ""), text)
     return text

@@ -149,3 +149,76 @@ def tool_arguments(arguments: str) -> Mutation:
         resp["choices"][0]["message"]["tool_calls"][0]["function"]["arguments"] = arguments
         return resp
     return mutate
+
+
+class FakeOpenAI:
+    """A stand-in for the paid OpenAI service on 127.0.0.1, speaking its wire format
+    (POST /v1/chat/completions, GET /v1/models): each request's headers are kept in `requests`, and
+    each completion is `reply(request_body)`, a chat.completion dict (`tool_reply` and `text_reply`
+    build one), or an `(http status, message)` pair for an OpenAI-style error body."""
+
+    def __init__(self, reply: Callable[[dict[str, Any]], Any]) -> None:
+        self.reply = reply
+        self.requests: list[dict[str, Any]] = []
+        fake = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:
+                pass
+
+            def _send(self, status: int, body: dict[str, Any]) -> None:
+                data = json.dumps(body).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def do_GET(self) -> None:
+                fake.requests.append({"path": self.path, "headers": dict(self.headers.items()), "body": None})
+                self._send(200, {"object": "list", "data": [{"id": "fake", "object": "model", "owned_by": "tests"}]})
+
+            def do_POST(self) -> None:
+                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length") or 0)) or b"{}")
+                fake.requests.append({"path": self.path, "headers": dict(self.headers.items()), "body": body})
+                out = fake.reply(body)
+                if isinstance(out, tuple):
+                    status, message = out
+                    self._send(status, {"error": {"message": message, "type": "invalid_request_error",
+                                                  "param": None, "code": None}})
+                else:
+                    self._send(200, out)
+
+        class Server(ThreadingHTTPServer):
+            daemon_threads = True
+
+        self._server = Server(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self._server.server_address[1]}/v1"
+        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+
+    def authorizations(self) -> list[str | None]:
+        """The Authorization header of every request, in order."""
+        return [next((v for k, v in r["headers"].items() if k.lower() == "authorization"), None) for r in self.requests]
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+
+
+def _completion(message: dict[str, Any], finish: str) -> dict[str, Any]:
+    return {"id": "chatcmpl-fake", "object": "chat.completion", "created": int(time.time()), "model": "fake",
+            "choices": [{"index": 0, "message": {"role": "assistant", **message}, "finish_reason": finish,
+                         "logprobs": None}],
+            "usage": {"prompt_tokens": 100, "completion_tokens": 12, "total_tokens": 112}}
+
+
+def tool_reply(name: str, arguments: str) -> dict[str, Any]:
+    """A chat.completion whose message calls tool `name` with `arguments` (a string, as OpenAI sends it)."""
+    return _completion({"content": None, "tool_calls": [{"id": "call_fake", "type": "function",
+                                                         "function": {"name": name, "arguments": arguments}}]},
+                       "tool_calls")
+
+
+def text_reply(text: str) -> dict[str, Any]:
+    """A chat.completion whose message is plain text."""
+    return _completion({"content": text}, "stop")

@@ -141,7 +141,8 @@ def test_unknown_model_name(env):
     (lambda t: t.replace('licence = "MIT"', 'licence = "MIT"\nthread = 2'),
      "[models.tiny] unknown field 'thread' (known fields: description, backends, parameters, context_length, "
      "licence, path, packages, no_deps, files, file, sha256, size, quantisation, chat_format, threads, n_ctx, "
-     "model, base_url, api_key_env, notes, base, adapter, adapter_sha256, hf_adapter, strategy, quantise_from)"),
+     "model, base_url, api_key_env, notes, base, adapter, adapter_sha256, hf_adapter, hf_adapter_sha256, strategy, "
+     "quantise_from)"),
     (lambda t: t.replace('parameters = "1K"\n', ""), "[models.tiny] missing required field 'parameters'"),
     (lambda t: t.replace("context_length = 128", 'context_length = "128"'),
      "[models.tiny] field 'context_length' must be an integer, got string '128'"),

@@ -207,10 +207,13 @@ def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str | 
     counts = {"train": 0, "validation": 0}
     files = {name: open(out / f"{name}.jsonl", "w", encoding="utf-8") for name in counts}
     rows = []
+    from backends.secrets import redact, secrets
+
+    keys = secrets()  # the prompts and replies come from transcripts (redacted already); nothing written holds a key
     try:
         for k, (path, header, examples) in enumerate(episodes):
             for ex in examples:
-                files[split[k]].write(json.dumps(ex) + "\n")
+                files[split[k]].write(redact(json.dumps(ex), keys) + "\n")
             counts[split[k]] += len(examples)
             rows.append({"path": str(path), "sha256": _sha256(path), "split": split[k], "examples": len(examples),
                          "kind": header.get("purpose", "demo"), "scenario": header.get("scenario"),
@@ -229,5 +232,5 @@ def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str | 
         "code": _commit(), "sim_version": _version(), "held_out": held_out(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    (out / "manifest.json").write_text(redact(json.dumps(manifest, indent=2), keys))
     return manifest

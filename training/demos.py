@@ -196,7 +196,10 @@ def generate(out: str | Path, episodes: int, *, expert: Any, student: Any = None
         if on_episode:
             on_episode(row)
     summary = {"episodes": episodes, "flown": flown, "kept": kept, "wall_s": time.perf_counter() - started}
-    (Path(out) / "demos.json").write_text(json.dumps({**summary, "first_seed": first_seed,
-                                                      "expert": expert.describe(),
-                                                      "student": student.describe() if student else None}, indent=2))
+    from backends.secrets import redact
+
+    (Path(out) / "demos.json").write_text(redact(json.dumps({**summary, "first_seed": first_seed,
+                                                             "expert": expert.describe(),
+                                                             "student": student.describe() if student else None},
+                                                            indent=2)))
     return summary

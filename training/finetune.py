@@ -279,7 +279,9 @@ def _prepare(model: Any, cfg: FinetuneConfig) -> Any:
 
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
+    from backends.secrets import redact
+
+    tmp.write_text(redact(json.dumps(data, indent=2, default=str)))
     os.replace(tmp, path)
 
 

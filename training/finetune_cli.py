@@ -135,8 +135,11 @@ def _export(args: argparse.Namespace) -> int:
         hf_rel = _relative_to(Path(args.hf_adapter), toml.parent)
     name = args.name or out.stem
     strategy = args.strategy or _trained_for(Path(args.run))
+    from backends.registry import path_sha256
+
     block = models_toml_block(name, info, adapter_rel=_relative_to(out, toml.parent), hf_adapter_rel=hf_rel,
-                              strategy=strategy, description=args.description)
+                              strategy=strategy, description=args.description,
+                              hf_adapter_sha256=path_sha256(Path(args.hf_adapter)) if args.hf_adapter else None)
     print(f"wrote {out} ({info['size'] / 1e6:.1f} MB, {info['outtype']}, sha256 {info['sha256']})")
     if args.register:
         if name in backends.load_registry():
@@ -147,5 +150,7 @@ def _export(args: argparse.Namespace) -> int:
         print(f"registered [models.{name}] in {toml}: agent run --model {name}")
     else:
         print(f"add to {toml}:\n\n{block}")
-    (Path(args.run) / "export.json").write_text(json.dumps({**info, "name": name, "entry": block}, indent=2))
+    from backends.secrets import redact
+
+    (Path(args.run) / "export.json").write_text(redact(json.dumps({**info, "name": name, "entry": block}, indent=2)))
     return 0

@@ -196,7 +196,9 @@ def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") ->
         cm.save(path)
     except BaseException as exc:  # noqa: BLE001 - reported through the note, the study goes on
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        _error_note(Path(path)).write_text(f"{type(exc).__name__}: {exc}"[:500])
+        from backends.secrets import redact
+
+        _error_note(Path(path)).write_text(redact(f"{type(exc).__name__}: {exc}")[:500])
         raise SystemExit(1) from None
 
 

@@ -36,6 +36,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "records say +dirty)")
     p.add_argument("--address", help="the Ray cluster to use, as `ray start --head` prints it (e.g. 10.0.0.1:6379, "
                                      "or auto); implies --executor ray; without it Ray starts a private local cluster")
+    p.add_argument("--api-key-env", metavar="VAR", help="send the key in this environment variable to the study's "
+                                                         "base_url servers (without it they get none)")
+    p.add_argument("--allow-insecure", action="store_true",
+                   help="allow sending that key over plain http to a host other than this machine")
 
 
 def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any:
@@ -79,7 +83,13 @@ def _study(args: argparse.Namespace) -> Any:
         data["profile"] = args.profile
     if not data:
         raise StudyError("give a study file (e.g. studies/onboard.toml) or --models/--scenarios flags, or --report DIR")
-    return build(data, where)
+    study = build(data, where)
+    if getattr(args, "api_key_env", None) or getattr(args, "allow_insecure", False):  # the user's consent, not the file's
+        import dataclasses
+
+        study.jobs = [dataclasses.replace(j, api_key_env=args.api_key_env, allow_insecure=args.allow_insecure)
+                      if j.base_url else j for j in study.jobs]
+    return study
 
 
 def _top_cells(study: Any, out: Any, n: int) -> Any:

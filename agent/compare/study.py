@@ -81,6 +81,9 @@ class Job:
     policy: str | None = None
     mode: str = "constrained"  # reply mode of a model: constrained, text or free
     base_url: str | None = None  # an OpenAI-compatible server for the openai backend
+    # the key that server is sent, and over http to another host: the user's flags, never the study file's
+    api_key_env: str | None = field(default=None, compare=False)
+    allow_insecure: bool = field(default=False, compare=False)
     run: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     env: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
     # "": the cell as the study names it. `agent compare --force` over records flown with other

@@ -107,7 +107,8 @@ def _operator(job: dict[str, Any]) -> Any:
                           mode=job.get("mode") or run.get("mode", "constrained"),
                           threads=job["profile"]["threads"] or os.cpu_count(),
                           n_ctx=job["profile"]["n_ctx"], max_tokens=run.get("max_tokens"),
-                          temperature=float(run.get("temperature", 0.0)), base_url=job.get("base_url"), **options)
+                          temperature=float(run.get("temperature", 0.0)), base_url=job.get("base_url"),
+                          api_key_env=job.get("api_key_env"), allow_insecure=bool(job.get("allow_insecure")), **options)
 
 
 def use_registry(registry: dict[str, str] | None) -> None:
