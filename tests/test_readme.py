@@ -21,7 +21,7 @@ def _documented(command: str) -> dict[str, str]:
         if not line.startswith("|"):
             break
         table.append(line)
-    rows = [re.match(r"\| `(--[a-z-]+)[^`]*` \| ([^|]+) \|", ln) for ln in table]
+    rows = [re.match(r"\| `(--[a-z0-9-]+)[^`]*` \| ([^|]+) \|", ln) for ln in table]
     return {m.group(1): m.group(2).strip() for m in rows if m}
 
 
