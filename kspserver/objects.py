@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from kspserver.world import Vessel, World
 from sim import frames as F
+from sim import sun as S
 
 __all__ = ["Registry", "Frame", "Body", "VesselObj", "Part", "LH_CBCI"]
 
@@ -112,8 +113,6 @@ class Body(Remote):
     def velocity(self, world: World) -> NDArray[np.float64]:
         if self.name != "Sun":
             return np.zeros(3)
-        from sim import sun as S
-
         ut = world.ut
         return (S.sun_position(ut + 0.5) - S.sun_position(ut - 0.5))
 

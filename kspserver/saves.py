@@ -55,7 +55,7 @@ def build(save_name: str) -> tuple[list[Vessel], float, int]:
     env = sim.make(save.scenario)
     obs, _ = env.reset(seed=0)
     env.close()
-    roll = float(env.roll_deg) if hasattr(env, "roll_deg") else sim.roll_of(save.scenario)
+    roll = sim.roll_of(save.scenario)
     ut0 = float(obs[0])
     full = C.PROPELLANT_UNITS * C.KG_PER_UNIT
     agent_mono = float(obs[2]) * C.KG_PER_UNIT

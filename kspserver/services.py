@@ -270,7 +270,7 @@ class Services:
             keep.extend(o.objects())
         self.registry.forget(keep)
         self.vessels = objs
-        self.world.reset(save_name, vessels, ut0, vessels[agent], None)
+        self.world.reset(vessels, ut0, vessels[agent], None)
 
     def _vessel_obj(self, ves: Any) -> VesselObj | None:
         for o in self.vessels:

@@ -128,11 +128,9 @@ class World:
         self.vessels: list[Vessel] = []
         self.active: Vessel | None = None
         self.target: Vessel | None = None
-        self.save: str | None = None
         self.ut0 = 0.0
         self.ticks = 0
         self.wall0 = clock()
-        self.generation = 0  # bumped on every load: objects of an older one are gone
         self.lateness: list[float] | None = None  # set to a list to record how late each tick ran [s]
 
     # -- time -----------------------------------------------------------------------------------
@@ -157,12 +155,11 @@ class World:
                     self.lateness.append(self.clock() - due)
             return max(0, n)
 
-    def reset(self, save: str, vessels: list[Vessel], ut0: float, active: Vessel | None, target: Vessel | None) -> None:
+    def reset(self, vessels: list[Vessel], ut0: float, active: Vessel | None, target: Vessel | None) -> None:
         """Start a loaded save: its vessels at universal time `ut0`, the clock from now."""
         with self.lock:
-            self.save, self.vessels, self.ut0, self.ticks = save, vessels, float(ut0), 0
+            self.vessels, self.ut0, self.ticks = vessels, float(ut0), 0
             self.active, self.target = active, target
-            self.generation += 1
             self.wall0 = self.clock()
 
     # -- attitude -------------------------------------------------------------------------------

@@ -3,11 +3,14 @@ on `agent serve`, with our `LLMOperatorAgent` (the default model) as the challen
 the same case flown by `agent run` on the simulator (measured latency, as the game charges it).
 
     .venv/bin/python scripts/kspdg_episode.py [--scenario pe1_e3_i3] [--threads 1] [--out results/kspdg-headless]
+    .venv/bin/python scripts/kspdg_episode.py --table      # the README's table, from the committed records
 
 Writes `<out>/<scenario>.json` (KSPDG's own `get_info` at the end, our decisions and failures, the
 `agent run` figures, the commit and simulator revision) and `<out>/<scenario>_decisions.jsonl`.
 It takes the episode's 240 s of wall time plus set-up; KSPDG connects to kRPC's default ports, so
-nothing else may hold 50000/50001. Run it from a clean tree: the record names the commit.
+nothing else may hold 50000/50001. The server runs as its own process (`agent serve`), as the game
+does: in the agent's process its threads would take the agent's interpreter lock whenever KSPDG's
+polling threads call. Run it from a clean tree: the record names the commit.
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,12 +33,40 @@ def _floats(d: dict) -> dict:
     return {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v) for k, v in d.items()}
 
 
+#: per game: the score KSPDG's get_info reports, its label, and what better means
+_SCORE = {"pe1": ("closest_approach", "closest approach [m]", "lower"),
+          "lbg1": ("weighted_score", "score d_LB^2 + 1e6/(d_BG + 0.1)", "lower"),
+          "sb1": ("weighted_score", "reward integral", "higher")}
+
+
+def table(folder: Path = ROOT / "results" / "kspdg-headless") -> str:
+    """The README's table of the committed episodes: KSPDG's runner on agent serve beside agent run."""
+    rows = ["| case | score (better) | KSPDG's runner on `agent serve` | `agent run` on `sim` | decisions / failures (runner, run) "
+            "| latency p50 [s] (runner, run) | load (runner) | commit |",
+            "|---|---|---|---|---|---|---|---|"]
+    for path in sorted(folder.glob("*.json")):
+        r = json.loads(path.read_text())
+        game = r["scenario"].split("_")[0]
+        key, label, better = _SCORE[game]
+        k, a = r["kspdg"], r["agent_run"]
+        run_score = a[key] if key in a else a["info"][key]
+        rows.append(f"| {r['kspdg_class']} | {label} ({better}) | {k['info'][key]:,.1f} | {run_score:,.1f} | "
+                    f"{k['decisions']} / {k['failures']}, {a['decisions']} / {a['failures']} | "
+                    f"{k['latency_p50_s']:.2f}, {a['latency_p50']:.2f} | {k['load_average'][0]:.1f}-{k['load_average'][1]:.1f} "
+                    f"| {r['commit']} |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--table", action="store_true", help="print the README's table from the records in --out")
     ap.add_argument("--scenario", default="pe1_e3_i3")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads of the model (default 1, on-board)")
     ap.add_argument("--out", default=str(ROOT / "results" / "kspdg-headless"))
     args = ap.parse_args(argv)
+    if args.table:
+        print(table(Path(args.out)))
+        return 0
 
     import kspdg
     import krpc
@@ -45,7 +77,6 @@ def main(argv: list[str] | None = None) -> int:
     from agent.compare.environment import commit
     from agent.kspdg import LLMOperatorAgent
     from agent.loop import run_episode
-    from kspserver import KRPCServer
 
     model = default_model(sim.game_of(args.scenario))
     env_cls = getattr(kspdg, sim.games.normalise(args.scenario).upper() + "_V1")
@@ -57,11 +88,19 @@ def main(argv: list[str] | None = None) -> int:
     agent.operator.decide(warm)  # loading the model is not part of the flight
     agent.operator.reset()
     load_before = os.getloadavg()[0]
-    with KRPCServer() as server:
+    server = subprocess.Popen([str(Path(sys.executable).with_name("agent")), "serve"], stdout=subprocess.PIPE, text=True)
+    try:
+        ready = server.stdout.readline()
+        if "ready" not in ready:
+            raise SystemExit(f"agent serve did not start: {ready!r}")
         start = time.monotonic()
         result = AgentEnvRunner(agent=agent, env_cls=env_cls, env_kwargs=None, runner_timeout=None).run()
         wall = time.monotonic() - start
-        rpcs = server.services.rpcs
+        with krpc.connect(name="kspdg_episode") as conn:
+            rpcs = conn.krpc.get_status().rpcs_executed
+    finally:
+        server.terminate()
+        server.wait(30)
     load_after = os.getloadavg()[0]
     info = _floats(dict(result["agent_env_results"]))
     decisions = agent.decisions
@@ -86,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                   "latency_max_s": round(max(lat), 4) if lat else None},
         "agent_run": {"seed": 0, "latency": "measured", "load_average": round(os.getloadavg()[0], 2),
                       **{k: v for k, v in dataclasses.asdict(sim_result).items()
-                         if isinstance(v, (int, float, str, bool)) or k == "info"}},
+                         if isinstance(v, (int, float, str, bool)) or k in ("info", "metrics")}},
     }
     text = json.dumps(record, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o))
     (out / f"{args.scenario}.json").write_text(text + "\n")
