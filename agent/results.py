@@ -57,6 +57,11 @@ class EpisodeResult:
     info: dict[str, Any] = field(default_factory=dict)
     forced_tokens: int = 0
     latency_fit: dict[str, Any] | None = None  # predicted vs measured latency, when a cost model was given
+    # mission time charged per model decision (the latency mode's figure: measured, calibrated, fixed),
+    # beside the measured latency_* above; None in records made before they were kept
+    charged_latency_p50: float | None = None
+    charged_latency_p95: float | None = None
+    charged_latency_max: float | None = None
     metrics: dict[str, float] = field(default_factory=dict)  # the final info's numbers, by KSPDG key
 
     @property
@@ -83,6 +88,7 @@ def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str,
     """Build the result from the final env info and the operator's decisions."""
     asked = [d for d in decisions if d.source != "fewshot"]  # hand-written replies cost no thinking
     lat = np.array([d.latency_s for d in asked] or [0.0])
+    cost = np.array([c for c, d in zip(charged, decisions) if d.source != "fewshot"] or [0.0])
     reasons = Counter(failure_kind(d.error) for d in decisions if d.error)
     return EpisodeResult(
         scenario=scenario, seed=seed, operator=operator,
@@ -99,5 +105,7 @@ def summarise(*, scenario: str, seed: int | None, operator: str, info: dict[str,
         completion_tokens=sum(d.completion_tokens for d in decisions),
         wall_time=float(wall_time), info=dict(extra or {}),
         forced_tokens=sum(getattr(d, "forced_tokens", 0) for d in decisions), latency_fit=latency_fit,
+        charged_latency_p50=float(np.percentile(cost, 50)), charged_latency_p95=float(np.percentile(cost, 95)),
+        charged_latency_max=float(cost.max()),
         metrics={k: float(v) for k, v in info.items() if isinstance(v, (int, float, np.number, np.bool_))},
     )

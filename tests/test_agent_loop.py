@@ -86,6 +86,8 @@ def test_latency_passes_in_the_world_while_the_previous_command_is_held(tmp_path
     decisions = [r for r in records if r["type"] == "decision"]
     assert all(d["charged_s"] == pytest.approx(2.0) for d in decisions)
     assert result.charged_latency_total == pytest.approx(2.0 * result.decisions)
+    # per-decision charges are kept, so a reader can recompute a median, not only the mean
+    assert (result.charged_latency_p50, result.charged_latency_p95, result.charged_latency_max) == pytest.approx((2.0, 2.0, 2.0))
     assert result.mission_time >= result.charged_latency_total
     # The first 2 s pass coasting (nothing to hold yet), then the answer fires; every command is
     # flown in KSPDG steps of the action duration (0.4 s), cut short only where the command changes.

@@ -127,7 +127,9 @@ def test_small_study_end_to_end_report_has_every_column_with_real_values(tmp_pat
             for col, cell in cells.items():
                 assert cell not in ("-", "", "nan"), f"{scenario} {row[1]}: column {col!r} is empty"
             assert float(cells["avg [m]"]) >= float(cells["avg CA, continuous [m]"]) > 0
-            assert float(cells["latency p50 [ms]"]) > 10
+            assert float(cells["measured p50 [ms]"]) > 10
+            # latency charged as measured: each decision's charge is its wall time
+            assert float(cells["charged p50 [ms]"]) == pytest.approx(float(cells["measured p50 [ms]"]), rel=0.05)
             assert cells["params"] == "135M" and float(cells["file [MB]"]) == pytest.approx(98.4, abs=0.1)
     assert "Published, not ours" in report and "328.2" in report
     for png in ("closest_vs_latency", "closest_vs_size", "distance_over_time", "latency_hist"):
@@ -158,7 +160,7 @@ def test_a_model_served_through_base_url_completes_an_onboard_study_and_is_marke
     rows = _rows(write_report(tmp_path).read_text(), "PE1_E1_I3")
     cells = dict(zip(rows[0], next(r for r in rows[1:] if r[0].startswith("smollm2"))))
     assert cells["model / baseline"] == "smollm2-135m@openai (remote)" and cells["peak mem [MB]"] == "-"
-    assert float(cells["latency p50 [ms]"]) > 0
+    assert float(cells["measured p50 [ms]"]) > 0
 
 
 WALL_CLOCK = {"latency_mean", "latency_p50", "latency_p95", "latency_max", "wall_time", "latency_fit"}

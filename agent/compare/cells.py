@@ -32,7 +32,7 @@ def fmt(v: Any, key: str) -> str:
     if key == "params":
         return f"{v / 1e6:.0f}M" if isinstance(v, (int, float)) and v else "-"
     if isinstance(v, float):
-        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "charged", "peak_mb", "size_mb") else f"{v:.2f}"
+        return f"{v:.1f}" if abs(v) >= 10 or key in ("p50", "p95", "charged", "charged_p50", "peak_mb", "size_mb") else f"{v:.2f}"
     return str(v)
 
 

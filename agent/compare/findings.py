@@ -111,11 +111,11 @@ def summary_section(tables: Tables) -> list[str]:
     if len(set(short)) < len(short):  # several initial orbits: name them too (E1 I3)
         short = [" ".join(sc.split("_")[1:]).upper() for sc in scenarios]
     head = (["operator"] + [f"{sh} best / avg (95% CI)" for sh in short]
-            + ["avg (95% CI)", "captured", "latency p50 [ms]", "charged/dec [ms]", "peak RSS [MB]", "failed replies"])
+            + ["avg (95% CI)", "captured", "measured p50 [ms]", "charged mean [ms]", "peak RSS [MB]", "failed replies"])
     lines = ["## Summary", "", "Closest approach [m] per scenario, best / average with its bootstrap 95% interval over "
              "seeds; avg = the average of the scenarios' means (interval: seeds resampled within each scenario); "
-             "latency p50 = measured per model decision (median of the episodes' medians), charged/dec = mission "
-             "time charged per model decision.", "",
+             "measured p50 = wall time per model decision (median of the episodes' medians), charged mean = "
+             "mission time charged per model decision, on average.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     order = sorted(cells, key=lambda k: (k[1] == "-", next(iter(cells[k].values())).get("params") or 0, label(k)))
     for key in order:

@@ -27,8 +27,8 @@ COLUMNS = [
     ("best", "best [m]"), ("avg", "avg [m]"), ("ci", "avg 95% CI [m]"), ("std", "std [m]"),
     ("avg_continuous", "avg CA, continuous [m]"), ("captured", "captured (95% CI)"), ("speed", "speed at CA [m/s]"),
     ("fuel", "fuel [kg]"), ("score", "KSPDG score"), ("failure_rate", "failure rate"),
-    ("decisions", "decisions/ep"), ("p50", "latency p50 [ms]"), ("p95", "latency p95 [ms]"),
-    ("charged", "charged/dec [ms]"),
+    ("decisions", "decisions/ep"), ("p50", "measured p50 [ms]"), ("p95", "measured p95 [ms]"),
+    ("charged", "charged mean [ms]"), ("charged_p50", "charged p50 [ms]"),
     ("prompt_tokens", "prompt tok/dec"), ("completion_tokens", "completion tok/dec"),
     ("tokens_per_s", "tok/s"), ("peak_mb", "peak mem [MB]"), ("size_mb", "file [MB]"), ("params", "params"),
 ]
@@ -130,6 +130,8 @@ def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, 
                 ci=(ci_low, ci_high), captured=(captures, len(res), *wilson_interval(captures, len(res))[1:]),
                 values=[float(x) for x in ca], seeds=[r["job"]["seed"] for r in ok],
                 charged=sum(r["charged_latency_total"] for r in res) / max(asked, 1) * 1000,
+                charged_p50=(float(np.median([r["charged_latency_p50"] for r in res])) * 1000
+                             if all(r.get("charged_latency_p50") is not None for r in res) else None),
                 avg_continuous=float(cont.mean()),
                 speed=float(np.mean([r["closest_approach_speed"] for r in res])),
                 fuel=float(np.mean([r["pursuer_fuel_usage"] for r in res])),
@@ -229,8 +231,9 @@ def write_report(out_dir: str | Path, title: str | None = None, metric: str = ME
              f"Closest approach (CA) in metres: {metric_label(records, metric)}, at the end of every step the "
              f"loop flew ({_durations(records)}); \"continuous\" is the minimum over the whole trajectory, "
              "between steps too. avg with its bootstrap 95% interval over seeds; captured = episodes ending "
-             "within 5 m, with the Wilson 95% interval; latency per model decision as measured (wall), "
-             "charged/dec = mission time charged per model decision; failure rate = replies without a valid "
+             "within 5 m, with the Wilson 95% interval; measured p50/p95 = wall time per model decision "
+             "(median of the episodes' medians, worst p95); charged = mission time charged per model decision "
+             "(mean, and median of the episodes' medians); failure rate = replies without a valid "
              "action over model decisions; tok/s = new prompt plus completion tokens per second of model time.", ""]
     lines += machine_lines(records)
     if any(not s.startswith("pe1") for s in tables):  # the other games' columns are KSPDG's own figures
