@@ -24,11 +24,14 @@ reaches the operator: it is a counted failed decision (`decisions`, source "inpu
 vessel coasts or holds, as after a bad reply.
 KSPDG stays an optional import: without it the class still works under the same call pattern.
 
-Between decisions `get_action` waits `IDLE_S` before answering None. KSPDG's runner asks for the
-next observation at once, and its environment process clears the request flag just after sending
-an observation: a request made in that instant is lost, and the runner then waits its 20 s poll
-timeout while the environment flies the last action (seen with `agent serve`, docs/kspdg-server.md).
-The environment answers only between its steps anyway, so the wait costs nothing.
+Between decisions `get_action` waits `IDLE_S` before it answers (None, or the coast that ends a
+burn). KSPDG's runner asks for the next observation at once, and its environment process clears
+the request flag just after sending an observation: a request made in that instant is lost, the
+runner waits its 20 s poll timeout while the environment flies the last action, then ends the
+episode as "non-responsive". Its environment's own polling threads can hold the interpreter lock
+between the send and the clear for several milliseconds (seen with `agent serve`: an LBG1 episode
+ended at 53 s with a 10 ms wait; docs/kspdg-server.md). The environment answers only between its
+steps (`action_duration`, 0.4 s by default) anyway, so a wait shorter than a step costs nothing.
 """
 from __future__ import annotations
 
@@ -40,7 +43,7 @@ import numpy as np
 from sim import observation as ob
 
 OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
-IDLE_S = 0.01  # [s] wait before answering None (the module docstring says why)
+IDLE_S = 0.1  # [s] wait before answering between decisions (the module docstring says why)
 
 try:  # pragma: no cover - exercised only where KSPDG is installed
     from kspdg.agent_api.base_agent import KSPDGBaseAgent
@@ -61,7 +64,7 @@ class LLMOperatorAgent(KSPDGBaseAgent):
     def __init__(self, operator: Any = None, *, model: str | None = None, backend: str | None = None,
                  strategy: str | None = None, interval: float = 5.0, action_duration: float | None = None,
                  burn: float | None = None, on_failure: str = "coast", scenario: str | None = None,
-                 roll_deg: float | None = None, **options: Any) -> None:
+                 roll_deg: float | None = None, idle_s: float = IDLE_S, **options: Any) -> None:
         super().__init__()
         from agent.loop import DEFAULT_ACTION_DURATION
         from sim.frames import DEFAULT_ROLL_DEG
@@ -87,6 +90,7 @@ class LLMOperatorAgent(KSPDGBaseAgent):
         self.action_duration = float(DEFAULT_ACTION_DURATION if action_duration is None else action_duration)
         self.burn = None if burn is None else float(burn)
         self.on_failure = on_failure
+        self.idle_s = float(idle_s)  # 0 where no runner process races it (a synchronous loop)
         self.decisions: list[Any] = []
         self._last: Any = None
         self._next: float | None = None  # mission time of the next decision
@@ -106,10 +110,11 @@ class LLMOperatorAgent(KSPDGBaseAgent):
         else:
             t = float(obs[0])
             if self._next is not None and t < self._next - 1e-9:
+                if self.idle_s > 0.0:
+                    time.sleep(min(self.idle_s, 0.5 * self.action_duration))
                 if self._fires_until is not None and t >= self._fires_until:
                     self._fires_until = None
                     return COAST.kspdg_action(self.action_duration)
-                time.sleep(IDLE_S)
                 return None
             decision = self.operator.decide(obs)
         self.decisions.append(decision)

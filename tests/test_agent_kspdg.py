@@ -23,7 +23,7 @@ def fly_like_kspdgs_runner(agent, env, seed=0):
 
 
 def test_lambert_flown_by_kspdgs_runner_captures():
-    agent = LLMOperatorAgent(policy="lambert", scenario="pe1_e1_i3")
+    agent = LLMOperatorAgent(policy="lambert", scenario="pe1_e1_i3", idle_s=0.0)  # a synchronous stand-in runner
     sent, obs, info = fly_like_kspdgs_runner(agent, sim.make("pe1_e1_i3"))
     assert info["closest_approach"] < 50.0  # KSPDG's figure, sampled every 0.4 s step
     assert all(a["burn_vec"][3] == 0.4 for a in sent)
@@ -41,7 +41,7 @@ def test_the_agent_decides_every_interval_and_keeps_the_runner_flying_in_between
             return super().decide(observation)
 
     op = Counts()
-    agent = LLMOperatorAgent(op, scenario="pe1_e1_i4", interval=5.0, burn=2.0)
+    agent = LLMOperatorAgent(op, scenario="pe1_e1_i4", interval=5.0, burn=2.0, idle_s=0.0)
     assert op.roll_deg == agent.roll_deg == 32.8  # the scenario's roll reaches the operator
     sent, obs, info = fly_like_kspdgs_runner(agent, sim.make("pe1_e1_i4", episode_timeout=20.0))
     assert op.calls == 4  # t = 0, 5, 10, 15

@@ -51,7 +51,7 @@ def test_the_operator_runs_unchanged_under_kspdgs_agent_interface(smollm2):
     latest action; the agent answers every 5 s of mission time with 0.4 s actions."""
     from test_agent_kspdg import fly_like_kspdgs_runner
 
-    agent = LLMOperatorAgent(LLMOperator(smollm2, "compact+fewshot"), scenario="pe1_e1_i3")
+    agent = LLMOperatorAgent(LLMOperator(smollm2, "compact+fewshot"), scenario="pe1_e1_i3", idle_s=0.0)
     env = sim.make("pe1_e1_i3", episode_timeout=20.0)
     sent, obs, info = fly_like_kspdgs_runner(agent, env)
     assert len(agent.decisions) == 4 and len(sent) == 4  # t = 0, 5, 10, 15

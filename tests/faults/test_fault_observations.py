@@ -24,7 +24,7 @@ def test_broken_observations_through_the_kspdg_adapter_are_counted_failures_and_
     """KSPDG's runner calls get_action(list) each step; five of the observations it hands over are broken.
     The agent answers with 5 s actions every 5 s, so every step is a decision."""
     agent = LLMOperatorAgent(model="smollm2-135m", strategy="compact", burn=5.0, action_duration=5.0, interval=5.0,
-                             max_tokens=48, scenario="pe1_e1_i3")
+                             max_tokens=48, scenario="pe1_e1_i3", idle_s=0.0)
     env = sim.make("pe1_e1_i3", episode_timeout=70.0)
     obs, _ = env.reset(seed=0)
     actions, step = [], 0
