@@ -19,7 +19,7 @@ import krpc.schema.KRPC_pb2 as KRPC
 import numpy as np
 from krpc.decoder import Decoder
 from krpc.encoder import Encoder
-from krpc.types import ClassType, DictionaryType, EnumerationType, ListType, MessageType, SetType, TupleType, TypeBase
+from krpc.types import ClassType, EnumerationType, MessageType, TypeBase
 
 from kspserver import saves
 from kspserver.objects import Body, Frame, Part, Registry, Remote, VesselObj
@@ -59,7 +59,6 @@ class Session:
     name: str
     address: str
     streams: dict[int, Stream] = field(default_factory=dict)
-    stream_sender: Callable[[KRPC.StreamUpdate], None] | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -116,7 +115,6 @@ class Services:
 
     def close_session(self, session: Session) -> None:
         self.sessions.pop(session.identifier, None)
-        session.stream_sender = None
 
     # -- calls ----------------------------------------------------------------------------------
 
