@@ -24,13 +24,13 @@ reaches the operator: it is a counted failed decision (`decisions`, source "inpu
 vessel coasts or holds, as after a bad reply.
 KSPDG stays an optional import: without it the class still works under the same call pattern.
 
-Between decisions `get_action` waits `IDLE_S` before it answers (None, or the coast that ends a
-burn). KSPDG's runner asks for the next observation at once, and its environment process clears
+`get_action` answers no sooner than `IDLE_S` after it was called (a model's decision takes longer
+anyway; a hand-written few-shot reply, a None or a coast would come at once). KSPDG's runner asks for the next observation at once, and its environment process clears
 the request flag just after sending an observation: a request made in that instant is lost, the
 runner waits its 20 s poll timeout while the environment flies the last action, then ends the
 episode as "non-responsive". Its environment's own polling threads can hold the interpreter lock
 between the send and the clear for several milliseconds (seen with `agent serve`: an LBG1 episode
-ended at 53 s with a 10 ms wait; docs/kspdg-server.md). The environment answers only between its
+ended at 53 s, after an instant few-shot reply; docs/kspdg-server.md). The environment answers only between its
 steps (`action_duration`, 0.4 s by default) anyway, so a wait shorter than a step costs nothing.
 """
 from __future__ import annotations
@@ -43,7 +43,7 @@ import numpy as np
 from sim import observation as ob
 
 OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
-IDLE_S = 0.1  # [s] wait before answering between decisions (the module docstring says why)
+IDLE_S = 0.1  # [s] the soonest get_action answers (the module docstring says why)
 
 try:  # pragma: no cover - exercised only where KSPDG is installed
     from kspdg.agent_api.base_agent import KSPDGBaseAgent
@@ -100,7 +100,16 @@ class LLMOperatorAgent(KSPDGBaseAgent):
     def get_action(self, observation: Any) -> dict[str, Any] | None:
         """KSPDG calls this with its observation list (15, 21 or 18 floats) at every step; returns a
         KSPDG action dict at a decision, a coast when the burn limit ends, and None (keep flying)
-        otherwise."""
+        otherwise, no sooner than `idle_s` after the call (the module docstring says why)."""
+        called = time.monotonic()
+        answer = self._answer(observation)
+        wait = min(self.idle_s, 0.5 * self.action_duration) - (time.monotonic() - called)
+        if wait > 0.0:
+            time.sleep(wait)
+        return answer
+
+    def _answer(self, observation: Any) -> dict[str, Any] | None:
+        """What `get_action` returns, at once."""
         from agent.operator import COAST, OperatorDecision
 
         obs, problem = check_observation(observation, self.obs_len)
@@ -110,8 +119,6 @@ class LLMOperatorAgent(KSPDGBaseAgent):
         else:
             t = float(obs[0])
             if self._next is not None and t < self._next - 1e-9:
-                if self.idle_s > 0.0:
-                    time.sleep(min(self.idle_s, 0.5 * self.action_duration))
                 if self._fires_until is not None and t >= self._fires_until:
                     self._fires_until = None
                     return COAST.kspdg_action(self.action_duration)

@@ -152,3 +152,16 @@ def test_our_operator_flies_kspdgs_runner(server):
     assert [d for d in agent.decisions if d.command is None] == []  # every reply flown
     assert info["closest_approach"] < 2661.4  # closer than where the reset left it
     assert info["pursuer_fuel_usage"] > 0.0
+
+
+def test_an_agent_answering_at_once_keeps_kspdgs_runner_going(server):
+    """A baseline decides in microseconds, and LBG1's Guard and termination threads keep the
+    environment's interpreter busy: KSPDG's runner loses an observation request answered that fast
+    and ends the episode as non-responsive after 20 s. Our agent answers no sooner than idle_s."""
+    from agent.kspdg import LLMOperatorAgent
+
+    agent = LLMOperatorAgent(policy="naive", scenario="lbg1_lg1_i2")
+    out = AgentEnvRunner(agent=agent, env_cls=LBG1_LG1_I2_Env, env_kwargs=None, runner_timeout=40.0).run()
+    info = out["agent_env_results"]
+    assert len(agent.decisions) >= 7  # one every 5 s of the 40 s: no 20 s stall
+    assert info["closest_lady_bandit_approach_time"] > 30.0
