@@ -1,6 +1,7 @@
 """The backend interface every engine implements, and the two types it hands back."""
 from __future__ import annotations
 
+import re
 import time
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
@@ -72,17 +73,24 @@ class OutOfMemoryError(MemoryError):
     the episode as `out_of_memory` and flies no more of this model's batch."""
 
 
+#: what engines say when an allocation is refused (torch's allocators, llama.cpp's, the C library's)
+_MEMORY_WORDS = re.compile(r"out of memory|cannot allocate memory|can't allocate memory|not enough memory|"
+                           r"failed to allocate|unable to allocate|bad_alloc|\bENOMEM\b|mmap failed|failed to mmap",
+                           re.IGNORECASE)
+
+
 def is_out_of_memory(exc: BaseException) -> bool:
-    """Whether `exc` is an out-of-memory failure: MemoryError, torch.OutOfMemoryError (a
-    RuntimeError), or the RuntimeError torch's CPU and CUDA allocators raise with those words."""
-    if isinstance(exc, MemoryError):
-        return True
-    if not isinstance(exc, RuntimeError):
-        return False
-    if type(exc).__name__ == "OutOfMemoryError":
-        return True
-    text = str(exc).lower()
-    return "out of memory" in text or "can't allocate memory" in text or "not enough memory" in text
+    """Whether `exc`, or an error that caused it, is an allocation refused: a MemoryError,
+    torch.OutOfMemoryError, or an engine's error saying so (torch's RuntimeError, llama.cpp's
+    RuntimeError or ValueError). The one test the study worker applies, at load and mid-episode."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, MemoryError) or type(e).__name__ == "OutOfMemoryError" or _MEMORY_WORDS.search(str(e)):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
 
 
 class Backend(ABC):

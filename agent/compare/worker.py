@@ -17,7 +17,6 @@ import gc
 import hashlib
 import importlib
 import os
-import re
 import signal
 import socket
 import sys
@@ -28,14 +27,12 @@ from pathlib import Path
 from typing import Any
 
 from agent.compare.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
+from backends.base import is_out_of_memory
 
 Emit = Callable[[dict[str, Any]], None]
 NOT_APPLICABLE_REMOTE = ["threads", "memory_gib"]  # a served model runs on the server's compute
 STOPPED_EXIT = 75  # the exit status of a worker told to stop (executor.exit_reason says so)
 _stop: list[int] = []  # the signals that asked this process to stop
-# What allocators say when they are refused (Python, llama.cpp and ggml, torch, the C library).
-_MEMORY_WORDS = re.compile(r"out of memory|cannot allocate memory|can't allocate memory|failed to allocate|"
-                           r"unable to allocate|bad_alloc|\bENOMEM\b|mmap failed|failed to mmap", re.IGNORECASE)
 
 
 class Stopped(BaseException):
@@ -167,19 +164,6 @@ def resolve_model(job: dict[str, Any], driver: dict[str, Any]) -> bool:
     return False
 
 
-def is_memory_error(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it) is an allocation refused: a MemoryError, or an engine's
-    error saying so (llama.cpp's and torch's are RuntimeError or ValueError with these words)."""
-    seen: set[int] = set()
-    e: BaseException | None = exc
-    while e is not None and id(e) not in seen:
-        seen.add(id(e))
-        if isinstance(e, MemoryError) or _MEMORY_WORDS.search(str(e)):
-            return True
-        e = e.__cause__ or e.__context__
-    return False
-
-
 def _load_failure(exc: Exception, job: dict[str, Any], gib: float, *, loading: bool) -> tuple[str, str]:
     """(status, error) for a batch that failed under a cap before its episodes: out_of_memory needs
     evidence that the cap was the cause. The model must load without the cap, and the failure must
@@ -187,7 +171,7 @@ def _load_failure(exc: Exception, job: dict[str, Any], gib: float, *, loading: b
     only "Failed to create llama_context") a load that maps more than the cap once it is lifted.
     Anything else (a prepare step that failed, a broken file) is an `error` saying what happened."""
     error = f"{type(exc).__name__}: {exc}"[:500]
-    said = is_memory_error(exc)
+    said = is_out_of_memory(exc)
     if gib <= 0 or not (said or loading):
         return "error", error
     lift_memory_cap()
@@ -234,7 +218,6 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
     """
     from agent.compare import environment
     from agent.transcript import plain
-    from backends.base import is_out_of_memory
     from backends.secrets import secrets
 
     jobs = spec["jobs"]
