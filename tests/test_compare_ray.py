@@ -275,3 +275,38 @@ def test_the_private_cluster_listens_on_loopback_only():
     names = {name for name, _ in seen["listening"]}
     assert {"gcs_server", "raylet"} <= names
     assert [(n, ip) for n, ip in seen["listening"] if not _loopback(ip)] == []
+
+
+def test_what_a_ray_task_is_handed_carries_no_credential_of_any_shape(cluster, monkeypatch):
+    """A task's arguments sit in the cluster's object store, its logs and dashboards: `start` hands Ray
+    the batch with every credential shape redacted (a registered key's value, a bearer header, an
+    `sk-` key, URL credentials and query keys), the rest of the batch as it was."""
+    import agent.compare.ray_executor as rx
+    import backends.secrets as sec
+
+    handed = []
+
+    class Task:  # what `_remote()` returns: `.options(**resources).remote(spec)`
+        def options(self, **_):
+            return self
+
+        def remote(self, spec):
+            handed.append(spec)
+            return iter(())
+
+    monkeypatch.setenv("SOME_SERVICE_KEY", "MY-OWN-KEY-42")
+    monkeypatch.setattr(sec, "_REGISTERED", sec._REGISTERED | {"SOME_SERVICE_KEY"})
+    monkeypatch.setattr(rx, "_remote", lambda: Task())
+    planted = {"base_url": "https://user:pa55word@llm.example/v1?api_key=QUERYKEY123",
+               "headers": "Authorization: Bearer abc.def-123456789", "note": "sk-proj-AbCdEf0123456789xyz",
+               "env": {"token": "MY-OWN-KEY-42"}}
+    profile = {"name": "onboard", "threads": 1, "memory_gib": 2.0, "n_ctx": 2048, "latency": "none"}
+    spec = {"jobs": [{"key": "k1", "profile": profile, "model": planted}], "out_dir": "/tmp/x", "study": "s"}
+    executor = RayExecutor(address=cluster)
+    executor.start(0, spec)
+    assert len(handed) == 1
+    text = json.dumps(handed[0])
+    assert [s for s in ("pa55word", "QUERYKEY123", "abc.def-123456789", "sk-proj-AbCdEf0123456789xyz",
+                        "MY-OWN-KEY-42") if s in text] == []
+    assert handed[0]["jobs"][0]["profile"] == profile and handed[0]["study"] == "s"
+    assert "llm.example/v1" in handed[0]["jobs"][0]["model"]["base_url"]
