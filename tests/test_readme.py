@@ -41,3 +41,17 @@ def test_the_readme_states_the_parsers_defaults(command):
     for option, default in _parsed(command).items():
         if default not in (None, False):
             assert documented[option].strip("`") == str(default), option
+
+
+def test_the_headless_kspdg_table_is_the_committed_records():
+    """The README's "Your KSPDG agent, headless" table is what scripts/kspdg_episode.py --table
+    makes from results/kspdg-headless, figure for figure."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "kspdg_episode.py"
+    spec = importlib.util.spec_from_file_location("kspdg_episode", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    made = module.table()
+    assert made.count("\n") >= 2, "no records under results/kspdg-headless"
+    assert made in README
