@@ -5,8 +5,9 @@ executor on this machine or by a Ray task on a node): the model is resolved on t
 flies it (fetched and checked against its sha256 where the entry allows), the process is pinned to
 cores of its own, its address space is capped before the model loads, and one record per episode
 goes to `emit` the moment the episode ends. A model too big for the cap fails here, in its own
-process, and becomes `out_of_memory` rows only when loading it again without the cap succeeds
-(the evidence) and the failure was a memory error; any other failure is an `error` row that says
+process (a llama.cpp model first in a forked child: llama.cpp may abort rather than raise), and
+becomes `out_of_memory` rows only when loading it again without the cap succeeds (the evidence)
+and the failure was a memory error; any other failure is an `error` row that says
 why, and the study goes on. Ctrl-C or SIGTERM does not kill a worker mid-write: it stops after
 the decision under way (that episode is left for the rerun) and sends no row for what it did
 not fly.
@@ -187,6 +188,55 @@ def _load_failure(exc: Exception, job: dict[str, Any], gib: float, *, loading: b
     return "out_of_memory", f"does not fit in {gib:g} GiB (it loads without the cap): {error}{mapped}"[:600]
 
 
+class KilledLoading(Exception):
+    """A capped load that killed its process (llama.cpp aborts where an allocation is refused)."""
+
+
+def _probe_load(job: dict[str, Any], gib: float) -> None:
+    """Load `job`'s llama.cpp model under the cap in a forked child first, and raise what that load
+    raised (KilledLoading if it killed the child); return if it loaded, so this process may load it.
+
+    llama.cpp under a cap either raises ("Failed to create llama_context") or, where ggml's own
+    allocation is the one refused, asserts and aborts the whole process, and which one depends on
+    the last few pages mapped. Without the probe a model too big for its cap would sometimes be a
+    dead worker instead of a row with evidence; the child's failure stands for this process's."""
+    if not (job.get("model") and gib > 0 and hasattr(os, "fork")):
+        return
+    import pickle
+
+    import backends
+
+    try:
+        if backends.engine_for(job["model"], job["backend"], base_url=job.get("base_url")) != "llamacpp":
+            return
+    except Exception:  # noqa: BLE001 - the real load says what is wrong
+        return
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: load, and send back what it raised (nothing: it loaded)
+        os.close(read)
+        try:
+            _operator(job)
+            said = b""
+        except BaseException as exc:  # noqa: BLE001 - the parent raises it as its own load's failure
+            try:
+                said = pickle.dumps(exc)
+            except Exception:  # noqa: BLE001 - an exception that does not pickle: its words
+                said = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+        with os.fdopen(write, "wb") as f:
+            f.write(said)
+        os._exit(0)
+    os.close(write)
+    with os.fdopen(read, "rb") as f:
+        said = f.read()
+    _, status = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        raise KilledLoading(f"loading the model under the {gib:g} GiB cap killed the process "
+                            f"({signal.Signals(os.WTERMSIG(status)).name})")
+    if said:
+        raise pickle.loads(said)
+
+
 def _transcripts(out_dir: str, study: str) -> tuple[Path, Path]:
     """(folder for transcripts, the folder their record paths are relative to) on this machine."""
     root = Path(out_dir)
@@ -257,6 +307,7 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
         import sim
         from agent.loop import DEFAULT_ACTION_DURATION, run_episode
 
+        _probe_load(first, gib)
         load_start = time.perf_counter()
         operator = _operator(first)
         load_s = time.perf_counter() - load_start
