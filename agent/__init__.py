@@ -8,7 +8,8 @@
 """
 from agent.loop import run_episode
 from agent.operator import Command, LLMOperator, OperatorDecision
-from agent.policies import NaivePolicy, PredictivePolicy, make_policy
+from agent.games import make_policy
+from agent.games.pe1.policies import NaivePolicy, PredictivePolicy
 from agent.results import EpisodeResult
 from agent.strategies import Strategy, StrategyError, parse as parse_strategy
 

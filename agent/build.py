@@ -6,6 +6,10 @@ here (not in the CLI) lets each of them import it without importing the command 
 from __future__ import annotations
 
 from typing import Any
+from agent import games
+from agent.operator import LLMOperator
+from agent.strategies import parse
+import backends
 
 DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
@@ -43,7 +47,6 @@ def default_strategy(game: str = "pe1") -> str:
 def default_mode(strategy: Any, model: str | None = None, game: str = "pe1") -> str:
     """The reply mode `strategy` (a name or a Strategy) flies in when none is named: MODEL_MODES
     for `model` on `game` where a study measured it, else DEFAULT_MODES, else constrained."""
-    from agent.strategies import parse
 
     strat = parse(strategy)
     for (where, who, name), mode in MODEL_MODES.items():
@@ -56,8 +59,6 @@ def default_model(game: str = "pe1", strategy: str | None = None) -> str:
     """The model `agent run` flies when none is named: the tuned DEFAULT_MODEL on pe1 with the
     strategy it was trained for (or none given); the untuned BASE_MODEL for any other prompt or
     game, since a tuned model only knows its own prompt."""
-    import backends
-    from agent.strategies import parse
 
     tuned = backends.load_registry().get(DEFAULT_MODEL)
     if game != "pe1" or tuned is None or not tuned.strategy:
@@ -82,21 +83,14 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     `api_key_env` / `allow_insecure`: the key a `base_url` is sent, and whether over plain http to
     another host (the openai engine); `sha256`: what a model given by path must hash to.
     """
-    from agent import games
-
     game = games.get(game) if game else games.for_scenario(scenario)
     if policy:
-        from agent.policies import make_policy
-
         options = {"episode_timeout": episode_timeout} if policy in ("lambert", "mpc") else {}
         # policy_options: the policy's own knobs
-        return make_policy(policy, game=game.name, **options, **(policy_options or {}))
-    from agent.operator import LLMOperator
-    from agent.strategies import parse
+        return games.make_policy(policy, game=game.name, **options, **(policy_options or {}))
 
     if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
-    import backends
 
     if model is None:
         model = default_model(game.name, strategy)

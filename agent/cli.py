@@ -15,7 +15,20 @@ from typing import Any
 
 from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGY,
                          DEFAULT_TEXT_CHARS, MODEL_MODES, MODES, build_operator)
-from agent.policies import POLICIES
+from agent.games.base import POLICIES
+from agent import games
+from agent import transcript as tr
+from agent.fewshot import FewShotConfigError
+from agent.live import console, results_table, status_line
+from agent.loop import DEFAULT_ACTION_DURATION
+from agent.loop import check_latency, run_episode
+from agent.plots import plot_run, steps_array
+from agent.strategies import StrategyError
+from backends import BackendError
+from backends.secrets import redact
+from backends.secrets import secrets
+import backends
+import sim
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
 
@@ -31,9 +44,6 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     servers) is checked; every other exception is a defect of ours and keeps its traceback.
     """
     from agent.compare.study import StudyError
-    from agent.fewshot import FewShotConfigError
-    from agent.strategies import StrategyError
-    from backends import BackendError
 
     return (UsageError, StrategyError, FewShotConfigError, StudyError, BackendError)
 
@@ -146,7 +156,6 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted: transcripts and finished results are kept", file=sys.stderr)
         return 130
     except _user_errors() as exc:  # one line for the user's mistakes; tracebacks only for our bugs
-        from backends.secrets import redact
 
         print(f"error: {redact(str(exc))}", file=sys.stderr)
         return 2
@@ -176,13 +185,6 @@ def _out_folder(path: Path) -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import sim
-    from agent.live import console, results_table, status_line
-    from agent.loop import check_latency, run_episode
-    from agent.plots import plot_run, steps_array
-    from agent import transcript as tr
-    from backends.secrets import secrets
-
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
@@ -225,7 +227,6 @@ def _run(args: argparse.Namespace) -> int:
         cost_model = _checked("--cost-model", for_backend, operator.backend, path=args.cost_model, on_calibrate=announce)
         con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
-    from agent.loop import DEFAULT_ACTION_DURATION
 
     duration = DEFAULT_ACTION_DURATION if args.action_duration is None else args.action_duration
     for i in range(args.episodes):
@@ -283,9 +284,6 @@ def _replay(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from agent import transcript as tr
-    from agent.plots import plot_run, steps_array
-
     path = Path(args.transcript)
     if not path.is_file():
         raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
@@ -306,8 +304,6 @@ def _replay(args: argparse.Namespace) -> int:
     con.print(table)
     result = next((r for r in records if r.get("type") == "result"), None)
     if result:
-        from agent import games
-
         if games.for_scenario(header.get("scenario")).name == "pe1":
             con.print({k: result.get(k) for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
                                                   "closest_approach_continuous", "pursuer_fuel_usage", "weighted_score",
@@ -322,7 +318,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _models(args: argparse.Namespace) -> int:
-    import backends
     from rich.console import Console
     from rich.table import Table
 

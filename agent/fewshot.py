@@ -19,8 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.features import Features
-
 BASIS = ("u", "u1", "v_rel")
 
 
@@ -37,7 +35,7 @@ class ManualResponse:
     weights: dict[str, float]
     text: str
 
-    def fires(self, features: Features, first_decision: bool) -> bool:
+    def fires(self, features: Any, first_decision: bool) -> bool:
         """True when this reply's trigger condition holds now."""
         if self.trigger == "first":
             return first_decision
@@ -46,7 +44,7 @@ class ManualResponse:
             return features.value(quantity) < threshold
         return features.t1 < threshold
 
-    def throttle(self, features: Features) -> np.ndarray:
+    def throttle(self, features: Any) -> np.ndarray:
         """The weighted sum of the game's direction vectors, limited to magnitude 1 (a valid throttle)."""
         if hasattr(features, "directions"):
             vectors = features.directions()
@@ -72,7 +70,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def load_responses(path: str | Path | None = None, *, basis: tuple[str, ...] = BASIS,
-                   quantities: tuple[str, ...] = ("t1",), packaged: str = "data/fewshot.toml") -> list[ManualResponse]:
+                   quantities: tuple[str, ...] = ("t1",), packaged: str = "games/pe1/fewshot.toml") -> list[ManualResponse]:
     """Read the replies from a TOML file (default: the package's `packaged` file, the paper's three).
 
     `basis` names the directions and `quantities` the trigger values (`{ NAME_below = X }`) of the
@@ -138,7 +136,7 @@ class FewShotSchedule:
         self.decisions = 0
         self.latest = None
 
-    def check(self, features: Features) -> ManualResponse | None:
+    def check(self, features: Any) -> ManualResponse | None:
         """The reply that fires at this decision, if any (at most one per decision)."""
         first = self.decisions == 0
         self.decisions += 1

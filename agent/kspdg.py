@@ -1,7 +1,6 @@
 """The same operator inside real KSPDG: `LLMOperatorAgent` is a `KSPDGBaseAgent`.
 
 With `kspdg` and `krpc` installed and KSP running, KSPDG's own runner flies it unchanged:
-
     from kspdg.pe1.e3_envs import PE1_E3_I3_Env
     from kspdg.agent_api.runner import AgentEnvRunner
     from agent.kspdg import LLMOperatorAgent
@@ -41,6 +40,11 @@ from typing import Any
 import numpy as np
 
 from sim import observation as ob
+from agent.build import build_operator
+from agent.decision import COAST, OperatorDecision
+from agent.loop import DEFAULT_ACTION_DURATION
+from sim.frames import DEFAULT_ROLL_DEG
+import sim
 
 OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
 IDLE_S = 0.1  # [s] the soonest get_action answers (the module docstring says why)
@@ -66,19 +70,12 @@ class LLMOperatorAgent(KSPDGBaseAgent):
                  burn: float | None = None, on_failure: str = "coast", scenario: str | None = None,
                  roll_deg: float | None = None, idle_s: float = IDLE_S, **options: Any) -> None:
         super().__init__()
-        from agent.loop import DEFAULT_ACTION_DURATION
-        from sim.frames import DEFAULT_ROLL_DEG
 
         if operator is None:
-            from agent.build import build_operator
-
             operator = build_operator(model=model, backend=backend, strategy=strategy, scenario=scenario, **options)
         if roll_deg is None:
-            import sim
-
             roll_deg = sim.roll_of(scenario) if scenario else DEFAULT_ROLL_DEG
         self.roll_deg = float(roll_deg)
-        import sim
 
         game = (getattr(getattr(operator, "game", None), "name", None) or options.get("game")
                 or (sim.game_of(scenario) if scenario else "pe1"))
@@ -110,7 +107,6 @@ class LLMOperatorAgent(KSPDGBaseAgent):
 
     def _answer(self, observation: Any) -> dict[str, Any] | None:
         """What `get_action` returns, at once."""
-        from agent.operator import COAST, OperatorDecision
 
         obs, problem = check_observation(observation, self.obs_len)
         if problem is not None:  # a broken observation is a failed decision now; the next one may be fine

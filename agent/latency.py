@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from backends.secrets import redact
 
 __all__ = ["FEATURES", "CostModel", "features", "fit", "load", "error_stats", "JITTER_STREAM"]
 
@@ -133,7 +134,6 @@ class CostModel:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".partial")
-        from backends.secrets import redact
 
         tmp.write_text(redact(json.dumps(self.to_dict(), indent=1)) + "\n")  # a calibration file is written: no keys
         tmp.replace(p)

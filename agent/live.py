@@ -9,11 +9,11 @@ from rich.table import Table
 from rich.text import Text
 
 from sim import observation as ob
+from agent import games
 
 
 def status_line(update: dict[str, Any]) -> Text:
     """Mission time, the game's distances, propellant, last throttle and last latency."""
-    from agent import games
 
     o = update["obs"]
     cmd = update["command"]
@@ -31,7 +31,6 @@ def results_table(results: Sequence[Any], title: str = "episode metrics") -> Tab
     """One row per episode with KSPDG's metrics (the game's own) and the operator's costs. pe1's
     "KSPDG" columns are sampled at the end of every step, as KSPDG's get_info samples them;
     "continuous" is the true minimum."""
-    from agent import games
 
     table = Table(title=title)
     game = games.for_scenario(results[0].scenario if results else None)

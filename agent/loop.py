@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from agent.latency import CostModel, error_stats
-from agent.operator import COAST, Command, Operator, OperatorDecision
+from agent.decision import COAST, Command, Operator, OperatorDecision
 from agent.results import EpisodeResult, summarise
 from agent.transcript import TranscriptWriter
 

@@ -12,89 +12,23 @@ KSPDG adapter takes it as an argument.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from agent import games
 from agent.conversation import Conversation
-from agent.features import DEFAULT_HORIZON, Features
+from agent.decision import (BODY, COAST, INERTIAL, Command, Operator, OperatorDecision,  # noqa: F401 (re-exported)
+                            action_dict, command_from_action)
+from agent.games.pe1.features import DEFAULT_HORIZON, Features
 from agent.fewshot import FewShotSchedule
-from agent.prompts import CORRECTION
 from agent.strategies import Strategy, parse
 from backends.base import FREE_MAX_TOKENS, BackendError, ContextOverflowError
+from grammars import ThrottleAction, action_format
 from sim.frames import DEFAULT_ROLL_DEG
 
-BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
+CORRECTION = "Error: you did not call a function. Remember to use {function} at the end of every response."
 DEFAULT_BUDGET = 2048  # prompt tokens of history kept by default (see Conversation for trimming)
-
-
-@dataclass(frozen=True)
-class Command:
-    """A throttle to hold: three components in `ref_frame` (0 body, 1 inertial), each in [-1, 1]."""
-
-    throttle: tuple[float, float, float]
-    ref_frame: int
-
-    def kspdg_action(self, duration: float) -> dict[str, Any]:
-        """The KSPDG action dict that holds this throttle for `duration` seconds."""
-        return {"burn_vec": [*map(float, self.throttle), float(duration)], "ref_frame": self.ref_frame, "vec_type": 0}
-
-
-COAST = Command((0.0, 0.0, 0.0), BODY)
-
-
-@dataclass
-class OperatorDecision:
-    """One decision as the transcript records it. `command` is None when the reply failed."""
-
-    command: Command | None
-    source: str  # "model", "fewshot" or "policy"
-    latency_s: float
-    text: str = ""
-    action: dict[str, Any] | None = None
-    error: str | None = None
-    new_messages: list[dict[str, str]] = field(default_factory=list)
-    prompt_tokens: int = 0
-    cached_tokens: int = 0
-    completion_tokens: int = 0
-    forced_tokens: int = 0  # of completion_tokens, those the grammar forced (appended without sampling)
-    cpu_s: float | None = None  # CPU time of the deciding thread (a 1-thread model's latency, free of other load)
-    label: dict[str, Any] | None = None  # an expert's action for the same observation (DAgger), if asked
-
-
-class Operator(Protocol):
-    """The one interface the control loop needs."""
-
-    name: str
-
-    def reset(self) -> None: ...
-
-    def decide(self, observation: np.ndarray) -> OperatorDecision: ...
-
-    def describe(self) -> dict[str, Any]: ...
-
-
-def command_from_action(action: Any) -> Command:
-    """A parsed backend action -> the command it means (inertial throttle or vessel-frame keys)."""
-    if hasattr(action, "throttle"):
-        return Command(tuple(float(x) for x in action.throttle), INERTIAL)
-    forward = {"forward": 1.0, "backward": -1.0, "none": 0.0}[action.ft]
-    right = {"right": 1.0, "left": -1.0, "none": 0.0}[action.rt]
-    down = {"down": 1.0, "up": -1.0, "none": 0.0}[action.dt]
-    return Command((forward, right, down), BODY)
-
-
-def action_dict(action: Any) -> dict[str, Any]:
-    """A parsed action as plain JSON data for transcripts."""
-    if hasattr(action, "throttle"):
-        out: dict[str, Any] = {"throttle": [float(x) for x in action.throttle]}
-    else:
-        out = {"ft": action.ft, "rt": action.rt, "dt": action.dt}
-    if getattr(action, "reasoning", None):
-        out["reasoning"] = action.reasoning
-    return out
 
 
 class LLMOperator:
@@ -106,8 +40,6 @@ class LLMOperator:
                  max_turns: int | None = None, fewshot: FewShotSchedule | None = None,
                  horizon: float = DEFAULT_HORIZON, game: str | games.Game | None = None,
                  text_chars: int = 0) -> None:
-        from grammars import action_format
-
         self.backend = backend
         self.strategy = parse(strategy)
         self.game = games.get(game)  # what the observations are and how they are worded (pe1 by default)
@@ -242,8 +174,6 @@ class LLMOperator:
         start = time.perf_counter()
         throttle = manual.throttle(features)
         reasoning = manual.reasoning(throttle)
-        from grammars import ThrottleAction
-
         with_reasoning = self.strategy.wants_reasoning
         action = ThrottleAction(throttle=tuple(round(float(x), 2) for x in throttle),
                                 reasoning=reasoning if with_reasoning else None)

@@ -5,15 +5,15 @@ the manual few-shot replies are used; the operator does the rest. `tuned` is the
 fine-tuned model is trained on and flown with (`training/dataset.py` renders it with these very
 functions): a short system prompt, the compact observation, no few-shot turns and no history;
 `tuned+discrete` replies with the paper's vessel-frame `perform_action` and reads the observation in
-that vessel frame (`prompts.vessel_observation`). Parsing a spec checks the
+that vessel frame. How a strategy is worded is its game's (`agent.games.<game>`: pe1's
+`system_prompt(strategy, instructions)` and `user_message(strategy, features, first)` in
+`agent.games.pe1.prompts`); a strategy itself is game-free, so every game parses the same specs. Parsing a spec checks the
 combination once, so a typo fails before a model is loaded.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agent import prompts
-from agent.features import Features
 
 STYLES = ("raw", "verbose", "compact", "cot", "finetuned", "tuned")
 
@@ -65,33 +65,6 @@ class Strategy:
     def wants_reasoning(self) -> bool:
         """Whether the reply grammar starts with a bounded reasoning string (always for CoT)."""
         return self.reasoning or self.style == "cot"
-
-    def system_prompt(self, instructions: str | None = None) -> str:
-        """The system message; `instructions` (free mode) tells the model how to write its call."""
-        if self.style == "tuned":
-            text = prompts.TUNED_DISCRETE_SYSTEM if self.action_name == "perform_action" else prompts.TUNED_SYSTEM
-        else:
-            text = {"cot": prompts.COT_SYSTEM, "finetuned": prompts.FINETUNED_SYSTEM}.get(self.style, prompts.GENERAL_SYSTEM)
-        if self.style == "compact":
-            text += prompts.COMPACT_LEGEND
-        if instructions:
-            text += " " + instructions
-        return text
-
-    def user_message(self, features: Features, first: bool) -> str:
-        """The observation as this strategy words it; `first` marks the episode's first message."""
-        if self.style == "cot":
-            return prompts.cot_message(features, with_example=first)
-        if self.style == "verbose":
-            return prompts.verbose_observation(features)
-        if self.style == "tuned" and self.action_name == "perform_action":
-            return prompts.vessel_observation(features)  # the frame its keys push along
-        if self.style in ("compact", "tuned"):
-            return prompts.compact_observation(features)
-        text = prompts.raw_observation(features)
-        if self.style == "finetuned":
-            text += "\nrelative position to the evader (x,y,z): " + prompts.vec(features.relative.position, 1) + " [m]"
-        return text
 
     @property
     def keeps_history(self) -> bool:

@@ -15,6 +15,7 @@ from typing import Any
 
 from backends.base import Backend, BackendError, Decision, Message, parse_reply
 from grammars import ActionFormat
+from backends.chat import TEMPLATES
 
 try:
     import torch
@@ -65,8 +66,6 @@ class HFBackend(Backend):
             self.model = self._with_adapter(self.model, self.adapter)
         self.model.eval()
         if not getattr(self.tokenizer, "chat_template", None):
-            from backends.chat import TEMPLATES
-
             self.tokenizer.chat_template = TEMPLATES.get(chat_format, TEMPLATES["chatml"])
         cfg = self.model.config
         self._n_ctx = int(n_ctx or min(getattr(cfg, "max_position_embeddings", 4096) or 4096, 4096))

@@ -26,6 +26,7 @@ from backends.base import Backend, BackendError, ContextOverflowError, Decision,
 from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
 from grammars.actions import loads_reply
+from backends.secrets import redact
 
 try:
     import openai
@@ -209,7 +210,6 @@ def is_loopback(host: str) -> bool:
 def check_base_url(base_url: str) -> None:
     """A base_url that carries credentials itself is refused (they would be written wherever the URL
     is, and sent wherever a study names it): the key belongs in an environment variable."""
-    from backends.secrets import redact
 
     url = urlparse(base_url)
     if url.scheme not in ("http", "https") or not url.hostname:

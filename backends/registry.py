@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from backends.base import BackendError
+from backends.quantise import quantise
 
 __all__ = ["ModelEntry", "models_toml_path", "load_registry", "get_entry", "cache_dir", "resolve_path",
            "model_path", "adapter_path", "hf_adapter_path", "list_models", "fetch_model", "verify_models",
@@ -484,7 +485,6 @@ def _check(entry: ModelEntry, path: Path, *, force: bool = False) -> None:
 
 def _make_quantised(entry: ModelEntry, *, install: bool = True) -> Path:
     """Make a `quantise_from` entry's file from its source's (fetched first), atomically, sha256-checked."""
-    from backends.quantise import quantise
 
     source = get_entry(entry.quantise_from or "", entry.source_file)
     src = Path(fetch_model(source.name, install=install, path=entry.source_file)["path"])

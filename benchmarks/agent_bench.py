@@ -27,7 +27,7 @@ TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-dis
 def observations(n: int, scenario: str = "pe1_e3_i3") -> list[Any]:
     """n observations 5 s apart along a predictive-policy approach (varied, realistic states)."""
     import sim
-    from agent.policies import PredictivePolicy
+    from agent.games.pe1.policies import PredictivePolicy
 
     env = sim.make(scenario)
     obs, _ = env.reset(seed=0)

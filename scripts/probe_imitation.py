@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 import sim
-from agent import prompts, run_episode
-from agent.features import observe
-from agent.operator import BODY, Command, OperatorDecision
+from agent.games.pe1 import prompts, run_episode
+from agent.games.pe1.features import observe
+from agent.decision import BODY, Command, OperatorDecision
 
 KEYS = {"ft": ("backward", "none", "forward"), "rt": ("left", "none", "right"), "dt": ("up", "none", "down")}
 SIGN = {"forward": 1, "backward": -1, "right": 1, "left": -1, "down": 1, "up": -1}

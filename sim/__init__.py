@@ -21,6 +21,8 @@ import gymnasium
 # submodules as attributes (``sim.frames.body_axes``...); nothing here compiles until first use
 from sim import attitude, constants, evaders, frames, games, kepler, observation, predict, scenarios, sun  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
+from sim.pursuit_evasion import PursuitEvasionEnv
+from sim.vector import PursuitEvasionVectorEnv
 
 #: Bumped whenever the simulator's physics or metrics change, so results can say which made them.
 #: 2: the body frame rolled as measured in KSP, KSPDG's sampled closest approach (issue 8).
@@ -67,7 +69,6 @@ def make(name: str, **options: Any) -> gymnasium.Env:
     if games.group_of(name) != "pe1":
         module = games.module_of(name)
         return getattr(module, games.GROUPS[games.group_of(name)][1])(module.lookup(name), **options)
-    from sim.pursuit_evasion import PursuitEvasionEnv
 
     return PursuitEvasionEnv(lookup(name), **options)
 
@@ -80,7 +81,6 @@ def make_vec(name: str, num_envs: int, **options: Any) -> gymnasium.vector.Vecto
     if games.group_of(name) != "pe1":
         module = games.module_of(name)
         return getattr(module, games.GROUPS[games.group_of(name)][2])(module.lookup(name), num_envs, **options)
-    from sim.vector import PursuitEvasionVectorEnv
 
     return PursuitEvasionVectorEnv(lookup(name), num_envs, **options)
 

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from sim import constants as C
 from sim import frames
 from sim.kepler import propagate
+import sim
 
 __all__ = ["TELEMETRY", "Telemetry", "IntervalResidual", "Replay", "load_telemetry", "interval_residuals",
            "replay", "summary", "main"]
@@ -111,8 +112,6 @@ def _tick_shift(r0: NDArray, v0: NDArray, dt: float, r1: NDArray, span: int = 2)
 
 
 def _env(tel: Telemetry, k: int, roll_deg: float):
-    import sim
-
     env = sim.make("pe1_e1_i3", roll_deg=roll_deg, capture_dist=None, episode_timeout=1e6,
                    pursuer_propellant=float(tel.propellant[k]))
     o, _ = env.reset(options={"pursuer_state": tel.obs[k, 3:9], "evader_state": tel.obs[k, 9:15]})

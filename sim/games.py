@@ -11,6 +11,8 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+from sim.scenarios import normalise
+
 __all__ = ["GROUPS", "normalise", "group_of", "module_of"]
 
 #: group prefix -> (module, single env class, vector env class)
@@ -19,18 +21,6 @@ GROUPS: dict[str, tuple[str, str, str]] = {
     "lbg1": ("sim.lady_bandit_guard", "LadyBanditGuardEnv", "LadyBanditGuardVectorEnv"),
     "sb1": ("sim.sun_blocking", "SunBlockingEnv", "SunBlockingVectorEnv"),
 }
-
-
-def normalise(name: str) -> str:
-    """``kspdg-sim/LBG1_LG1_I2-v0``, ``LBG1_LG1_I2_V1``, ``LBG1_LG1_I2_Env`` -> ``lbg1_lg1_i2``."""
-    key = name.strip()
-    if key.startswith("kspdg-sim/"):
-        key = key[len("kspdg-sim/"):]
-    key = key.lower()
-    for suffix in ("-v0", "_env", "_v1"):
-        if key.endswith(suffix):
-            key = key[: -len(suffix)]
-    return key
 
 
 def group_of(name: str) -> str:

@@ -118,11 +118,10 @@ from numpy.typing import NDArray
 from sim import constants as C
 from sim import lbg1_kernel as K
 from sim.frames import DEFAULT_ROLL_DEG, roll_pair
-from sim.games import normalise
 from sim.kepler import elements_to_state, propagate
 from sim.lockstep import LockstepVectorEnv, batched_infos
 from sim.pursuit_evasion import _number, _positive, _state6, action_space, parse_action
-from sim.scenarios import Elements, gym_id
+from sim.scenarios import normalise, Elements, gym_id
 
 __all__ = ["LadyBanditGuardEnv", "LadyBanditGuardVectorEnv", "LBG1Scenario", "SCENARIOS", "lookup", "OBS",
            "INFO_KEYS", "OPTIONS", "GUARD_PHASES", "LADY_PHASES"]

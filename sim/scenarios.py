@@ -125,3 +125,15 @@ def lookup(name: str) -> Scenario:
     if key not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; valid names: {', '.join(SCENARIOS)}")
     return SCENARIOS[key]
+
+
+def normalise(name: str) -> str:
+    """``kspdg-sim/LBG1_LG1_I2-v0``, ``LBG1_LG1_I2_V1``, ``LBG1_LG1_I2_Env`` -> ``lbg1_lg1_i2``."""
+    key = name.strip()
+    if key.startswith("kspdg-sim/"):
+        key = key[len("kspdg-sim/"):]
+    key = key.lower()
+    for suffix in ("-v0", "_env", "_v1"):
+        if key.endswith(suffix):
+            key = key[: -len(suffix)]
+    return key

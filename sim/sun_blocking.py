@@ -65,10 +65,9 @@ from numpy.typing import NDArray
 
 from sim import dynamics as D
 from sim._jit import njit
-from sim.games import normalise
 from sim.attitude import modelled_roll_for
 from sim.pursuit_evasion import PursuitEvasionEnv, ScenarioConfig, _state6
-from sim.scenarios import INITIAL_ORBITS, ROLL_DEG, Elements, Scenario, gym_id
+from sim.scenarios import normalise, INITIAL_ORBITS, ROLL_DEG, Elements, Scenario, gym_id
 from sim.sun import sun_scalar
 from sim.vector import PursuitEvasionVectorEnv
 

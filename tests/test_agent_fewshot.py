@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import sim
-from agent.features import observe
+from agent.games.pe1.features import observe
 from agent.fewshot import FewShotConfigError, FewShotSchedule, load_responses
 
 

@@ -5,7 +5,7 @@ import pytest
 
 import sim
 from agent.kspdg import LLMOperatorAgent
-from agent.policies import NaivePolicy
+from agent.games.pe1.policies import NaivePolicy
 
 
 def fly_like_kspdgs_runner(agent, env, seed=0):

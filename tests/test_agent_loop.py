@@ -9,8 +9,8 @@ import pytest
 import sim
 from agent import LLMOperator, run_episode
 from agent.loop import parse_latency
-from agent.operator import INERTIAL
-from agent.policies import NaivePolicy
+from agent.decision import INERTIAL
+from agent.games.pe1.policies import NaivePolicy
 from agent.transcript import read
 from backends import Decision
 
@@ -155,7 +155,7 @@ def test_latency_option_values(value, ok):
 
 
 def test_commands_fly_in_kspdg_steps_of_the_action_duration_and_kspdgs_metric_is_sampled_there(tmp_path):
-    from agent.policies import PredictivePolicy
+    from agent.games.pe1.policies import PredictivePolicy
 
     runs = {}
     for duration in (0.4, 5.0):

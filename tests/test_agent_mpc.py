@@ -5,8 +5,8 @@ import pytest
 import sim
 from agent import run_episode
 from agent.build import build_operator
-from agent.mpc import MPCPolicy
-from agent.operator import INERTIAL
+from agent.games.pe1.mpc import MPCPolicy
+from agent.decision import INERTIAL
 from grammars import ThrottleAction, action_format
 
 

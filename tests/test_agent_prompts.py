@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import sim
-from agent import prompts
-from agent.features import observe
+from agent.games.pe1 import prompts
+from agent.games.pe1.features import observe
 from agent.strategies import StrategyError, parse
 from sim import predict
 
@@ -31,7 +31,7 @@ def obs():
 
 def test_augmented_verbose_prompt_carries_the_papers_numbers(obs):
     f = observe(obs)
-    text = parse("augmented").user_message(f, first=True)
+    text = prompts.user_message(parse("augmented"), f, first=True)
     r_p, r_e = obs[3:6], obs[9:12]
     rel = r_e - r_p
     d = np.linalg.norm(rel)
@@ -49,8 +49,8 @@ def test_augmented_verbose_prompt_carries_the_papers_numbers(obs):
 
 def test_compact_style_has_the_same_facts_in_far_fewer_characters(obs):
     f = observe(obs)
-    verbose = parse("augmented").user_message(f, first=True)
-    compact = parse("compact").user_message(f, first=True)
+    verbose = prompts.user_message(parse("augmented"), f, first=True)
+    compact = prompts.user_message(parse("compact"), f, first=True)
     assert len(compact) < len(verbose) / 4
     assert f"d {f.relative.distance:.0f}" in compact
     assert f"closest in {f.t1:.0f}s" in compact
@@ -59,7 +59,7 @@ def test_compact_style_has_the_same_facts_in_far_fewer_characters(obs):
 
 
 def test_baseline_is_the_raw_observation_without_derived_facts(obs):
-    text = parse("baseline").user_message(observe(obs), first=True)
+    text = prompts.user_message(parse("baseline"), observe(obs), first=True)
     assert _numbers(_line(text, "pursuer position"))[-3:] == pytest.approx(list(obs[3:6]), abs=0.05)
     assert _numbers(_line(text, "evader velocity"))[-3:] == pytest.approx(list(obs[12:15]), abs=0.005)
     assert "closest approach" not in text and "direction" not in text
@@ -68,7 +68,7 @@ def test_baseline_is_the_raw_observation_without_derived_facts(obs):
 def test_cot_carries_the_worked_example_once_and_a_vessel_frame_prograde(obs):
     s = parse("cot")
     f = observe(obs)
-    first, later = s.user_message(f, first=True), s.user_message(f, first=False)
+    first, later = prompts.user_message(s, f, first=True), prompts.user_message(s, f, first=False)
     assert "Now answer the following question" in first and prompts.COT_EXAMPLE_REPLY in first
     assert "Now answer" not in later and later.startswith("Given these observations")
     prograde = _numbers(later.split("prograde:")[1])
@@ -77,13 +77,13 @@ def test_cot_carries_the_worked_example_once_and_a_vessel_frame_prograde(obs):
     expected = np.array([body[1], body[0], -body[2]]) / np.linalg.norm(body)
     assert prograde == pytest.approx(list(expected), abs=0.005)
     assert s.action_name == "perform_action" and s.wants_reasoning
-    assert "Reason step-by-step" in s.system_prompt()
+    assert "Reason step-by-step" in prompts.system_prompt(s)
 
 
 def test_finetuned_uses_the_short_system_prompt_and_discrete_actions():
     s = parse("finetuned")
-    assert s.system_prompt().startswith("You operate as an autonomous agent controlling a pursuit spacecraft.")
-    assert "As a hint you should accelerate in the direction of the relative position" in s.system_prompt()
+    assert prompts.system_prompt(s).startswith("You operate as an autonomous agent controlling a pursuit spacecraft.")
+    assert "As a hint you should accelerate in the direction of the relative position" in prompts.system_prompt(s)
     assert s.action_name == "perform_action" and not s.wants_reasoning
 
 
@@ -137,7 +137,7 @@ def test_the_cot_examples_reading_still_means_what_it_says(scenario):
     evader's motion; what they teach is to thrust against prograde's x and z and toward the
     target, which cancels the sideways drift and closes in, in the frame the env's body-frame
     actions push along. Read in the old frame (127 degrees off), the same rule makes it worse."""
-    from agent.operator import command_from_action
+    from agent.decision import command_from_action
 
     for roll_error, corrects in ((0.0, True), (127.0, False)):
         env, o = _drifting(scenario)

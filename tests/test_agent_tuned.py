@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import sim
-from agent import LLMOperator, prompts, run_episode
-from agent.features import observe
-from agent.operator import BODY, INERTIAL
+from agent import LLMOperator, run_episode
+from agent.games.pe1 import prompts
+from agent.games.pe1.features import observe
+from agent.decision import BODY, INERTIAL
 from agent.strategies import StrategyError, parse
 from backends import Decision
 from sim import frames
@@ -39,12 +40,12 @@ def test_tuned_prompt_is_short_and_carries_the_compact_facts():
     env = sim.make("pe1_e1_i3")
     obs, _ = env.reset(seed=0)
     s = parse("tuned")
-    assert s.system_prompt() == prompts.TUNED_SYSTEM and len(s.system_prompt().split()) <= 16
-    assert "apply_throttle" in s.system_prompt() and s.action_name == "apply_throttle"
+    assert prompts.system_prompt(s) == prompts.TUNED_SYSTEM and len(prompts.system_prompt(s).split()) <= 16
+    assert "apply_throttle" in prompts.system_prompt(s) and s.action_name == "apply_throttle"
     f = observe(obs)
-    assert s.user_message(f, first=True) == prompts.compact_observation(f) == s.user_message(f, first=False)
+    assert prompts.user_message(s, f, first=True) == prompts.compact_observation(f) == prompts.user_message(s, f, first=False)
     d = parse("tuned+discrete")
-    assert d.action_name == "perform_action" and "perform_action" in d.system_prompt()
+    assert d.action_name == "perform_action" and "perform_action" in prompts.system_prompt(d)
     assert d.name == "tuned+discrete" and parse(d.name) == d
 
 
@@ -66,7 +67,7 @@ def test_tuned_discrete_reads_the_observation_in_the_vessel_frame_its_keys_push_
     env.step(np.array([1.0, 0.4, -0.7, 1.0]))  # some lateral drift
     obs, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0]))
     f = observe(obs, roll_deg=env.roll_deg)
-    text = parse("tuned+discrete").user_message(f, first=True)
+    text = prompts.user_message(parse("tuned+discrete"), f, first=True)
     assert text == prompts.vessel_observation(f)
     m = re.fullmatch(r"t (\d+); d (\d+); you move (.*); closest in (\d+)s: d1 (\d+), evader (.*)", text)
     assert m, text
@@ -94,7 +95,7 @@ def test_every_tuned_decision_is_the_system_prompt_and_one_observation(spec, rep
     assert result.decisions == len(backend.seen) >= 40 and result.failures == 0
     for messages in backend.seen:
         assert [m["role"] for m in messages] == ["system", "user"]
-        assert messages[0]["content"] == parse(spec).system_prompt()
+        assert messages[0]["content"] == prompts.system_prompt(parse(spec))
     first, last = backend.seen[0][1]["content"], backend.seen[-1][1]["content"]
     assert first.startswith("t 0; d 2") and last.startswith("t 2")  # each message is that decision's observation
     assert op.conversation.turns == []  # nothing accumulates

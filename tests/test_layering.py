@@ -1,5 +1,7 @@
 """The folders are the architecture: imports go one way (no cycles between modules, no package
-importing one above it), counting lazy imports inside functions too, since they are cycles all the same."""
+importing one above it), counting lazy imports inside functions too, since they are cycles all the same,
+and counting what is loaded by name: a registry's table of module names (the games, the engines) is an
+import of each module it names."""
 from __future__ import annotations
 
 import ast
@@ -11,6 +13,13 @@ PACKAGES = ("sim", "grammars", "backends", "agent", "training", "kspserver")
 ALLOWED = {"sim": set(), "grammars": set(), "backends": {"grammars"}, "agent": {"sim", "grammars", "backends"},
            "training": {"sim", "grammars", "backends", "agent"},
            "kspserver": {"sim"}}  # a kRPC server over the simulator; only the `agent serve` entry point loads it
+
+
+# module -> the module-level table in it whose strings name modules it loads by name (importlib):
+# each string ("pkg.mod" or "pkg.mod:Class") is an import of that module from the registry's module
+REGISTRIES = {"agent.games": "REGISTRY", "sim.games": "GROUPS", "backends": "BACKENDS"}
+# modules that load a module named at run time by the user (not ours): the worker's `prepare` hook
+LOADS_USERS_CODE = {"agent.compare.worker"}
 
 
 def _modules() -> dict[str, Path]:
@@ -47,30 +56,53 @@ def _imports(name: str, path: Path, known: set[str]) -> set[str]:
     return found
 
 
+def _registry(path: Path, table: str) -> set[str]:
+    """The module names in the module-level assignment to `table` in `path` (strings, ":Class" cut)."""
+    for node in ast.parse(path.read_text()).body:
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        if any(isinstance(t, ast.Name) and t.id == table for t in targets) and node.value is not None:
+            return {c.value.partition(":")[0] for c in ast.walk(node.value)
+                    if isinstance(c, ast.Constant) and isinstance(c.value, str) and "." in c.value}
+    raise AssertionError(f"{path} has no table {table}")
+
+
+def _loaded_by_name(mods: dict[str, Path]) -> dict[str, set[str]]:
+    """Each registry's module -> the modules its table names (edges the AST of an import cannot show)."""
+    out = {}
+    for owner, table in REGISTRIES.items():
+        names = _registry(mods[owner], table)
+        unknown = {n for n in names if n not in mods}
+        assert not unknown, f"{owner}.{table} names modules that do not exist: {sorted(unknown)}"
+        out[owner] = names
+    return out
+
+
 def _graph() -> dict[str, set[str]]:
     mods = _modules()
     known = set(mods)
     return {m: _imports(m, p, known) for m, p in mods.items()}
 
 
-def test_no_package_imports_one_above_it():
-    bad = [(m, t) for m, ts in _graph().items() for t in ts
-           if t.split(".")[0] != m.split(".")[0] and t.split(".")[0] not in ALLOWED[m.split(".")[0]]]
-    assert bad == []
+def _full_graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """(the import graph with registry edges, the registry edges alone)."""
+    graph, by_name = _graph(), _loaded_by_name(_modules())
+    for owner, names in by_name.items():
+        graph[owner] |= names
+    return graph, by_name
 
 
-def test_no_import_cycles_between_modules():
-    graph = _graph()
-    # a package's __init__ re-exporting its submodules is the package's face, not a dependency
-    # of those submodules on each other: drop edges from a package to its own children
-    for m, ts in graph.items():
-        graph[m] = {t for t in ts if not t.startswith(m + ".")}
+def _cycles(graph: dict[str, set[str]], keep: dict[str, set[str]] | None = None) -> list[list[str]]:
+    """Import cycles. A package's __init__ re-exporting its submodules is the package's face, not a
+    dependency of those submodules on each other: edges from a package to its own children are
+    dropped, except those in `keep` (a registry loading its children by name is a real dependency)."""
+    keep = keep or {}
+    graph = {m: {t for t in ts if not t.startswith(m + ".") or t in keep.get(m, ())} for m, ts in graph.items()}
     cycles, state = [], {}
 
     def visit(node: str, stack: list[str]) -> None:
         state[node] = 1
         stack.append(node)
-        for nxt in sorted(graph[node]):
+        for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
                 cycles.append(stack[stack.index(nxt):] + [nxt])
             elif nxt not in state:
@@ -81,7 +113,50 @@ def test_no_import_cycles_between_modules():
     for m in sorted(graph):
         if m not in state:
             visit(m, [])
-    assert cycles == []
+    return cycles
+
+
+def test_no_package_imports_one_above_it():
+    graph, _ = _full_graph()
+    bad = [(m, t) for m, ts in graph.items() for t in ts
+           if t.split(".")[0] != m.split(".")[0] and t.split(".")[0] not in ALLOWED[m.split(".")[0]]]
+    assert bad == []
+
+
+def test_no_import_cycles_between_modules():
+    graph, by_name = _full_graph()
+    assert _cycles(graph, by_name) == []
+
+
+def test_every_load_by_name_is_a_registry_the_check_reads():
+    """`importlib.import_module` only where a table of names is read above (or a user's own module
+    is named at run time), so no module is loaded by a name this check cannot see."""
+    loaders = set()
+    for m, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr == "import_module" or (
+                    isinstance(node, ast.Name) and node.id == "import_module"):
+                loaders.add(m)
+    assert loaders <= set(REGISTRIES) | LOADS_USERS_CODE, sorted(loaders - set(REGISTRIES) - LOADS_USERS_CODE)
+
+
+def test_the_check_sees_a_cycle_through_a_registry(tmp_path):
+    """A cycle planted through loading by name: a game's baseline that asks the games' registry (as
+    `agent.games.pe1.policies` once did, through `make_policy(game=)`) closes
+    policies -> agent.games -> (REGISTRY) agent.games.pe1 -> policies."""
+    graph, by_name = _full_graph()
+    planted = tmp_path / "policies.py"
+    planted.write_text((ROOT / "agent/games/pe1/policies.py").read_text()
+                       + "\n\ndef _ask(name):\n    from agent import games\n\n    return games.get(name)\n")
+    copy = {m: set(ts) for m, ts in graph.items()}
+    copy["agent.games.pe1.policies"] = _imports("agent.games.pe1.policies", planted, set(graph))
+    cycles = _cycles(copy, by_name)
+    assert any({"agent.games", "agent.games.pe1.policies"} <= set(c) for c in cycles), cycles
+    # without the registry's edges the same planted import hides the cycle: what the old check missed
+    blind = {m: set(ts) for m, ts in copy.items()}
+    for owner, names in by_name.items():
+        blind[owner] = _graph()[owner]
+    assert _cycles(blind) == []
 
 
 def test_the_check_sees_a_lazy_import_cycle(tmp_path):

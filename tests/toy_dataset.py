@@ -15,13 +15,13 @@ from typing import Any
 import numpy as np
 
 import sim
-from agent import prompts
-from agent.features import observe
+from agent.games.pe1 import prompts
+from agent.games.pe1.features import observe
 from agent.loop import run_episode
-from agent.policies import make_policy
+from agent.games.pe1.policies import make_policy
 from grammars import ThrottleAction, action_format
 
-# agent.prompts.TUNED_SYSTEM once the `tuned` strategy lands; a stand-in of the same length until then
+# agent.games.pe1.prompts.TUNED_SYSTEM once the `tuned` strategy lands; a stand-in of the same length until then
 SYSTEM = getattr(prompts, "TUNED_SYSTEM", "Pilot the pursuer to capture the evader. Reply with apply_throttle.")
 
 

@@ -11,11 +11,17 @@ from pathlib import Path
 from typing import Any
 
 from training.holdout import TRAINING_SEED_BASE
+from agent.build import build_operator
+from agent.games.base import POLICIES
+from agent.loop import parse_latency
+from training.dataset import build
+from training.demos import generate
+from training.record import record
+import backends
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Add this package's subcommands to `agent`; each sets `func(args) -> int`."""
-    from agent.policies import POLICIES
 
     d = subparsers.add_parser("demos", help="fly expert demonstrations (or DAgger episodes) from randomised starts")
     d.add_argument("--policy", default="mpc", choices=list(POLICIES), help="the expert (default %(default)s)")
@@ -60,10 +66,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _demos(args: argparse.Namespace) -> int:
-    from agent.build import build_operator
-    from agent.loop import parse_latency
-    from training.demos import generate
-
     if args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: give at least 1")
     if args.seed < TRAINING_SEED_BASE:
@@ -101,15 +103,12 @@ def _demos(args: argparse.Namespace) -> int:
 
 def _trained_strategy(model: str) -> str:
     """A student's strategy: the one its models.toml entry was tuned for, else `tuned`."""
-    import backends
 
     entry = backends.load_registry().get(model)
     return (getattr(entry, "strategy", None) if entry else None) or "tuned"
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from training.dataset import build
-
     m = build(args.sources, args.out, format_name=args.format_name, validation=args.validation, seed=args.seed)
     print(f"{m['strategy']} / {m['action_format']}: {m['examples']['train']} training and "
           f"{m['examples']['validation']} validation examples from {m['episodes']['train']} + "
@@ -118,8 +117,6 @@ def _dataset(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from training.record import record
-
     seed = args.seed if args.seed is not None else TRAINING_SEED_BASE + time.time_ns() // 1000 % 10**9
     if seed < TRAINING_SEED_BASE and not args.exact:
         raise ValueError(f"--seed {seed} is an evaluation seed; recordings use seeds >= {TRAINING_SEED_BASE}")

@@ -30,7 +30,15 @@ from typing import Any
 
 import numpy as np
 
+from agent.games.pe1 import prompts as pe1_prompts
 from training.holdout import held_out, training_problem
+from agent import transcript as tr
+from agent.games.pe1.features import DEFAULT_HORIZON, observe
+from agent.strategies import parse
+from backends.secrets import redact, secrets
+from grammars import DiscreteAction, ThrottleAction
+from grammars import DiscreteAction, ThrottleAction, action_format
+from sim import frames
 
 DISCRETE_THRESHOLD = 1.0 / 3.0
 COLLAPSE_RULE = "in each episode, a run of consecutive identical coast replies keeps only its first"
@@ -76,8 +84,6 @@ def _body(action: dict[str, Any]) -> np.ndarray | None:
 
 def convert(action: dict[str, Any], axes: np.ndarray, format_name: str) -> Any:
     """A recorded action (throttle, body throttle or keys) as an action of `format_name`."""
-    from grammars import DiscreteAction, ThrottleAction
-    from sim import frames
 
     keys = _body(action)
     if format_name == "perform_action":
@@ -95,10 +101,6 @@ def convert(action: dict[str, Any], axes: np.ndarray, format_name: str) -> Any:
 
 def episode_examples(path: Path, format_name: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The header and the chat examples of one transcript (coasts collapsed)."""
-    from agent import transcript as tr
-    from agent.features import DEFAULT_HORIZON, observe
-    from agent.strategies import parse
-    from grammars import DiscreteAction, ThrottleAction, action_format
 
     records = list(tr.read(path))
     header = records[0]
@@ -107,7 +109,7 @@ def episode_examples(path: Path, format_name: str) -> tuple[dict[str, Any], list
         raise DatasetError(f"{path} cannot be training data: {problem}")
     strategy = parse(FORMATS[format_name])
     fmt = action_format(strategy.action_name)
-    system = strategy.system_prompt(None)
+    system = pe1_prompts.system_prompt(strategy, None)
     coast = fmt.serialise(ThrottleAction((0.0, 0.0, 0.0)) if format_name == "apply_throttle"
                           else DiscreteAction("none", "none", "none"))
     # body-frame conversions at the roll the episode flew (its header says, where the loop records it)
@@ -130,7 +132,7 @@ def episode_examples(path: Path, format_name: str) -> tuple[dict[str, Any], list
             continue
         previous = reply
         examples.append({"messages": [{"role": "system", "content": system},
-                                      {"role": "user", "content": strategy.user_message(features, first=r.get("index") == 1)},
+                                      {"role": "user", "content": pe1_prompts.user_message(strategy, features, first=r.get("index") == 1)},
                                       {"role": "assistant", "content": reply}]})
     return header, examples
 
@@ -167,7 +169,6 @@ def recorded_format(paths: Iterable[Path]) -> str:
     """The reply format the recordings themselves speak: perform_action when every labelled decision
     is keys (a discrete expert, a person at the keyboard), else apply_throttle. Keys convert to
     throttles exactly; throttles to keys only by thresholding, so a mix becomes throttles."""
-    from agent import transcript as tr
 
     keys = throttles = 0
     for path in paths:
@@ -207,7 +208,6 @@ def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str | 
     counts = {"train": 0, "validation": 0}
     files = {name: open(out / f"{name}.jsonl", "w", encoding="utf-8") for name in counts}
     rows = []
-    from backends.secrets import redact, secrets
 
     keys = secrets()  # the prompts and replies come from transcripts (redacted already); nothing written holds a key
     try:
@@ -221,7 +221,6 @@ def build(sources: Iterable[str | Path], out: str | Path, *, format_name: str | 
     finally:
         for f in files.values():
             f.close()
-    from agent.strategies import parse
 
     manifest = {
         "strategy": parse(FORMATS[format_name]).name, "action_format": format_name,

@@ -33,6 +33,14 @@ from typing import Any
 import numpy as np
 
 from training.holdout import TRAINING_SEED_BASE, is_exact_case
+from agent import transcript as tr
+from agent.decision import COAST
+from agent.loop import run_episode
+from agent.transcript import to_json_line
+from backends.secrets import redact
+from sim.kepler import elements_to_state
+from sim.scenarios import INITIAL_ORBITS, lookup
+import sim
 
 DISTANCE_RANGE_M = (300.0, 6000.0)
 LATENCY_RANGE_MS = (500.0, 1500.0)
@@ -56,7 +64,6 @@ class Start:
 
     def states(self) -> tuple[np.ndarray, np.ndarray]:
         """Pursuer and evader [r, v] (6 numbers each), rotated by `rotation_deg` about Kerbin's axis."""
-        from sim.kepler import elements_to_state
 
         out = []
         for el in (self.pursuer_elements, self.evader_elements):
@@ -86,7 +93,6 @@ def draw_start(index: int, seed: int) -> Start:
 
 def draw_around(scenario: str, seed: int) -> Start:
     """A randomised start around `scenario`'s orbits, with its evader rules, drawn from `seed`."""
-    from sim.scenarios import INITIAL_ORBITS, lookup
 
     if seed < TRAINING_SEED_BASE:
         raise ValueError(f"seed {seed} is an evaluation seed; training episodes use seeds >= {TRAINING_SEED_BASE}")
@@ -132,8 +138,6 @@ class Labelled:
         return {**self.student.describe(), "labelled_by": self.expert.describe()}
 
     def decide(self, observation: np.ndarray) -> Any:
-        from agent.operator import COAST
-
         decision = self.student.decide(observation)
         if self._measured and hasattr(self.expert, "latency"):
             self.expert.latency = decision.latency_s  # the delay before an answer acts is the student's
@@ -147,7 +151,6 @@ class Labelled:
 
 def _complete(path: Path) -> bool:
     """True when a transcript ends with its result (a killed episode is flown again)."""
-    from agent import transcript as tr
 
     try:
         return any(r.get("type") == "result" for r in tr.read(path))
@@ -163,10 +166,6 @@ def generate(out: str | Path, episodes: int, *, expert: Any, student: Any = None
     `latency` None charges each episode its drawn fixed latency; any loop latency spec overrides it
     (e.g. "measured" for a DAgger student, so its own thinking time passes in the world).
     """
-    import sim
-    from agent.loop import run_episode
-    from agent.transcript import to_json_line
-
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     folder = Path(out) / "episodes"
@@ -196,7 +195,6 @@ def generate(out: str | Path, episodes: int, *, expert: Any, student: Any = None
         if on_episode:
             on_episode(row)
     summary = {"episodes": episodes, "flown": flown, "kept": kept, "wall_s": time.perf_counter() - started}
-    from backends.secrets import redact
 
     (Path(out) / "demos.json").write_text(redact(json.dumps({**summary, "first_seed": first_seed,
                                                              "expert": expert.describe(),

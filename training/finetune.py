@@ -25,6 +25,11 @@ from typing import Any
 import numpy as np
 
 from backends import BackendError
+from backends.llamacpp import LlamaCppBackend
+from backends.secrets import redact
+from grammars import action_format
+from training.progress import RichProgress
+import backends
 
 __all__ = ["FinetuneConfig", "finetune", "Encoder", "resolve_base", "read_split", "dataset_format", "FinetuneError"]
 
@@ -98,7 +103,6 @@ class FinetuneConfig:
 
 def resolve_base(base: str) -> tuple[Path, str, str]:
     """(GGUF path, chat_format, name) of a models.toml entry or a GGUF file."""
-    import backends
 
     registry = backends.load_registry()
     if base in registry:
@@ -119,8 +123,6 @@ class Encoder:
     """Chat examples -> input_ids / labels, with llama.cpp's own tokens (see the module docstring)."""
 
     def __init__(self, gguf: Path, chat_format: str = "gguf") -> None:
-        from backends.llamacpp import LlamaCppBackend
-
         self.backend = LlamaCppBackend(gguf, chat_format=chat_format, n_ctx=512, threads=1)
         self.end = self.backend.llm.token_eos()
         self.pad = self.end
@@ -165,7 +167,6 @@ def read_split(data: str | Path, split: str) -> list[dict[str, Any]]:
 
 def dataset_format(data: str | Path, first_reply: str) -> Any:
     """The action format the replies are written in: the manifest's, else the one the first reply parses as."""
-    from grammars import action_format
 
     manifest = Path(data) / "manifest.json"
     name = None
@@ -279,7 +280,6 @@ def _prepare(model: Any, cfg: FinetuneConfig) -> Any:
 
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    from backends.secrets import redact
 
     tmp.write_text(redact(json.dumps(data, indent=2, default=str)))
     os.replace(tmp, path)
@@ -305,8 +305,6 @@ def finetune(cfg: FinetuneConfig, *, console: Any = None) -> dict[str, Any]:
 
     import torch
     from transformers import PrinterCallback, Trainer, TrainingArguments, set_seed
-
-    from training.progress import RichProgress
 
     torch.set_num_threads(cfg.threads or min(2, os.cpu_count() or 1))
     encoder = Encoder(gguf, chat_format)

@@ -7,6 +7,11 @@ import shutil
 import sys
 from pathlib import Path
 from typing import Any
+from backends.registry import path_sha256
+from backends.secrets import redact
+from training.export import ExportError, export_adapter, fetch_converter, models_toml_block
+from training.finetune import FinetuneConfig, FinetuneError, finetune
+import backends
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -66,8 +71,6 @@ def _fail(message: str) -> int:
 
 
 def _finetune(args: argparse.Namespace) -> int:
-    from training.finetune import FinetuneConfig, FinetuneError, finetune
-
     cfg = FinetuneConfig(
         base=args.base, data=args.data, out=args.out, method=args.method, lora_rank=args.rank, lora_alpha=args.alpha,
         lora_dropout=args.dropout, epochs=args.epochs, max_steps=args.max_steps, learning_rate=args.lr,
@@ -114,8 +117,6 @@ def _trained_for(run: Path) -> str:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from training.export import ExportError, export_adapter, fetch_converter, models_toml_block
-
     try:
         if args.fetch_converter:
             print(f"llama.cpp converters in {fetch_converter()}")
@@ -125,7 +126,6 @@ def _export(args: argparse.Namespace) -> int:
         info: dict[str, Any] = export_adapter(args.run, args.out, outtype=args.outtype, checkpoint=args.checkpoint)
     except ExportError as exc:
         return _fail(str(exc))
-    import backends
 
     toml = backends.models_toml_path()
     out = Path(args.out)
@@ -135,7 +135,6 @@ def _export(args: argparse.Namespace) -> int:
         hf_rel = _relative_to(Path(args.hf_adapter), toml.parent)
     name = args.name or out.stem
     strategy = args.strategy or _trained_for(Path(args.run))
-    from backends.registry import path_sha256
 
     block = models_toml_block(name, info, adapter_rel=_relative_to(out, toml.parent), hf_adapter_rel=hf_rel,
                               strategy=strategy, description=args.description,
@@ -150,7 +149,6 @@ def _export(args: argparse.Namespace) -> int:
         print(f"registered [models.{name}] in {toml}: agent run --model {name}")
     else:
         print(f"add to {toml}:\n\n{block}")
-    from backends.secrets import redact
 
     (Path(args.run) / "export.json").write_text(redact(json.dumps({**info, "name": name, "entry": block}, indent=2)))
     return 0

@@ -7,13 +7,13 @@ use seeds from `TRAINING_SEED_BASE` up; the dataset builder refuses any transcri
 from __future__ import annotations
 
 from typing import Any
+from sim.scenarios import INITIAL_ORBITS
 
 TRAINING_SEED_BASE = 1_000_000  # seeds below this are evaluation seeds, never training data
 
 
 def exact_cases() -> dict[str, Any]:
     """The held-out initial orbits (KSPDG's I1-I4 elements), as the manifest records them."""
-    from sim.scenarios import INITIAL_ORBITS
 
     return {f"I{i}": {"pursuer": list(p), "evader": list(e)} for i, (p, e, _) in INITIAL_ORBITS.items()}
 
@@ -33,7 +33,6 @@ _TOLERANCE = (1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-5)
 
 def is_exact_case(pursuer: list[float], evader: list[float], rotation_deg: float = 0.0) -> str | None:
     """The name of the exact case (``I3``) these elements reproduce (before `rotation_deg`), or None."""
-    from sim.scenarios import INITIAL_ORBITS
 
     for i, (p, e, _) in INITIAL_ORBITS.items():
         same = True

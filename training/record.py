@@ -21,6 +21,12 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from agent.decision import BODY, Command, OperatorDecision
+from agent.games.pe1.features import observe
+from agent.results import summarise
+from agent.transcript import TranscriptWriter
+from training.demos import draw_around
+import sim
 
 # key -> (body axis: 0 forward, 1 right, 2 down; direction)
 KEYS = {"w": (0, 1.0), "s": (0, -1.0), "d": (1, 1.0), "a": (1, -1.0), "f": (2, 1.0), "r": (2, -1.0)}
@@ -55,8 +61,6 @@ class Keys:
 
 
 def _readout(obs: np.ndarray, keys: Keys) -> str:
-    from agent.features import observe
-
     f = observe(obs)
     return (f"t {f.time:6.1f} s | distance {f.relative.distance:8.1f} m | rel. speed {f.relative.speed:6.2f} m/s | "
             f"closest {float(f.closest.distance):7.1f} m in {f.t1:4.0f} s | propellant {f.propellant:6.1f} | "
@@ -66,13 +70,8 @@ def _readout(obs: np.ndarray, keys: Keys) -> str:
 def record(scenario: str, out: str | Path, *, seed: int, exact: bool = False, step: float = 0.5, speed: float = 1.0,
            timeout: float | None = None, stdin: IO[str] | None = None, stdout: IO[str] | None = None) -> Any:
     """Fly one episode from the keyboard into `out` (a new transcript file); returns the result."""
-    import sim
     import termios
     import tty
-    from agent.operator import BODY, Command, OperatorDecision
-    from agent.results import summarise
-    from agent.transcript import TranscriptWriter
-    from training.demos import draw_around
 
     stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
     if not stdin.isatty():

@@ -27,6 +27,15 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from agent.latency import CostModel, fit, load
+from agent import transcript as tr
+from agent.build import build_operator
+from agent.compare import environment
+from agent.compare.worker import die_with_parent, limit_memory
+from agent.loop import run_episode
+from agent.operator import LLMOperator
+from backends.secrets import redact
+import backends
+import sim
 
 __all__ = ["Leg", "WORKLOADS", "legs_for", "calibrate", "calibrate_job", "file_name", "load_for", "for_backend", "user_cache",
            "prepare", "StudyCostModels"]
@@ -121,11 +130,6 @@ def _clock(threads: int, backend: str | None) -> str:
 def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: str = "standard",
               on_leg: Callable[[int, Leg], None] | None = None, own_strategy: str | None = None) -> CostModel:
     """Fly the workload's legs (`legs_for`) on `backend` and fit the cost model of its decisions."""
-    import sim
-    from agent import transcript as tr
-    from agent.compare import environment
-    from agent.loop import run_episode
-    from agent.operator import LLMOperator
 
     legs = legs_for(workload, own_strategy)
     facts = _profile_facts(profile)
@@ -164,7 +168,6 @@ def _error_note(path: Path) -> Path:
 
 def _own_strategy(model: str) -> str | None:
     """The strategy a tuned models.toml entry was trained for (None for anything else)."""
-    import backends
 
     entry = backends.load_registry().get(model)
     return entry.strategy if entry is not None else None
@@ -176,9 +179,6 @@ def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") ->
     A failure (the model does not fit the cap, say) writes no cost model but a note beside it
     saying why, which `StudyCostModels.failed` reads; the study's episodes then say so.
     """
-    from agent.build import build_operator
-    from agent.compare.worker import die_with_parent, limit_memory
-
     die_with_parent()
     profile = job["profile"]
     threads = int(profile["threads"] or 0) or (os.cpu_count() or 1)
@@ -196,7 +196,6 @@ def calibrate_job(job: dict[str, Any], path: str, workload: str = "standard") ->
         cm.save(path)
     except BaseException as exc:  # noqa: BLE001 - reported through the note, the study goes on
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        from backends.secrets import redact
 
         _error_note(Path(path)).write_text(redact(f"{type(exc).__name__}: {exc}")[:500])
         raise SystemExit(1) from None

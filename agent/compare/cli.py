@@ -3,6 +3,19 @@ from __future__ import annotations
 
 import argparse
 from typing import Any
+from agent.compare import calibration
+from agent.compare.cells import ranked_cells
+from agent.compare.environment import dirty_tree_error
+from agent.compare.executor import LocalExecutor
+from agent.compare.executor import max_workers
+from agent.compare.limits import usable_cores
+from agent.compare.ray_executor import RayExecutor
+from agent.compare.report import aggregate
+from agent.compare.report import write_report
+from agent.compare.runner import errors
+from agent.compare.runner import run_study
+from agent.compare.store import ResultStore
+from agent.compare.study import StudyError, build, read
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,10 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any:
     """The executor a study runs on; Ray is imported only when asked for (it is an optional extra)."""
     if kind == "ray":
-        from agent.compare.ray_executor import RayExecutor
-
         return RayExecutor(address, workers)
-    from agent.compare.executor import LocalExecutor
 
     return LocalExecutor(workers)
 
@@ -63,8 +73,6 @@ def _chosen_models(in_file: list[Any], names: list[str]) -> list[Any]:
 
 
 def _study(args: argparse.Namespace) -> Any:
-    from agent.compare.study import StudyError, build, read
-
     data: dict[str, Any] = {}
     where = "<flags>"
     if args.study:
@@ -94,10 +102,6 @@ def _study(args: argparse.Namespace) -> Any:
 
 def _top_cells(study: Any, out: Any, n: int) -> Any:
     """The study cut to each model's `n` best cells in the results so far, and its baselines."""
-    from agent.compare.cells import ranked_cells
-    from agent.compare.report import aggregate
-    from agent.compare.store import ResultStore
-    from agent.compare.study import StudyError
 
     if n < 1:
         raise StudyError(f"--top {n}: give at least 1")
@@ -113,10 +117,7 @@ def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study, then write the report."""
     from pathlib import Path
 
-    from agent.compare.report import write_report
-    from agent.compare.runner import run_study
 
-    from agent.compare.study import StudyError
 
     for flag, value in (("--workers", args.workers), ("--batch-size", args.batch_size)):
         if value is not None and value < 1:
@@ -127,7 +128,6 @@ def run(args: argparse.Namespace) -> int:
         return 0
     study = _study(args)
     out = Path(args.out or f"runs/{study.name}")
-    from agent.compare.environment import dirty_tree_error
 
     why = None if args.allow_dirty else dirty_tree_error(out)
     if why:
@@ -135,8 +135,6 @@ def run(args: argparse.Namespace) -> int:
     if args.top is not None:
         study = _top_cells(study, out, args.top)
     if args.calibrate_only:
-        from agent.compare import calibration
-
         if not study.calibrated:
             print(f"{study.name}: profile {study.profile.name!r} does not use latency 'calibrated'; nothing to calibrate")
             return 0
@@ -148,7 +146,6 @@ def run(args: argparse.Namespace) -> int:
     kind = args.executor or ("ray" if args.address else study.executor)
     if args.address and kind != "ray":
         raise StudyError(f"--address {args.address} is for the Ray executor; drop --executor local or the address")
-    from agent.compare.limits import usable_cores
 
     if kind == "local":  # a batch pinned to more cores than this machine has would not run as its profile says
         cores = len(usable_cores())
@@ -157,7 +154,6 @@ def run(args: argparse.Namespace) -> int:
                 raise StudyError(f"{study.path}: profile {profile.name!r} asks {profile.threads} threads a batch; this machine has "
                                  f"{cores} usable cores: give fewer threads (0 = all), or --executor ray on bigger nodes")
     executor = make_executor(kind, address=args.address, workers=args.workers)
-    from agent.compare.executor import max_workers
 
     if kind == "local" and args.workers and args.workers > max_workers(study.profile):
         print(f"note: --workers {args.workers} is more than this machine's cores allow at "
@@ -193,7 +189,6 @@ def run(args: argparse.Namespace) -> int:
             return 130
     path = write_report(out, title=study.name, metric=args.metric)
     print(f"results: {out / 'results.jsonl'}\nreport: {path}")
-    from agent.compare.runner import errors
 
     failed = errors(study, store)
     if failed:

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from importlib import metadata
 from typing import Any
+import sim
 
 PACKAGES = ("llm-spacecraft-operator", "numpy", "scipy", "gymnasium", "llama-cpp-python", "transformers",
             "torch", "outlines", "openai", "lamberthub")
@@ -107,7 +108,6 @@ def dirty_tree_error(out: Path, root: Path | None = None) -> str | None:
 
 def describe() -> dict[str, Any]:
     """The record stored beside every result."""
-    import sim
 
     return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "platform": platform.platform(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "packages": versions(),

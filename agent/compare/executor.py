@@ -21,6 +21,8 @@ from typing import Any
 
 from agent.compare.limits import thread_env, usable_cores
 from agent.compare.study import Profile
+from agent.compare.worker import STOPPED_EXIT
+from agent.compare.worker import batch_main
 
 # (batch id, record or None, None or why the batch ended abnormally); record None = the batch ended
 Event = tuple[int, "dict[str, Any] | None", "str | None"]
@@ -41,7 +43,6 @@ def exit_reason(code: int | None) -> str:
             return f"killed by {signal.Signals(-code).name}"
         except ValueError:
             return f"killed by signal {-code}"
-    from agent.compare.worker import STOPPED_EXIT
 
     if code == STOPPED_EXIT:
         return "stopped by Ctrl-C or SIGTERM"
@@ -111,8 +112,6 @@ class LocalExecutor(Executor):
         return min(self.workers, most) if self.workers else most
 
     def start(self, batch_id: int, spec: dict[str, Any]) -> None:
-        from agent.compare.worker import batch_main
-
         env = thread_env(spec["jobs"][0]["profile"]["threads"] or len(usable_cores()))
         saved = {k: os.environ.get(k) for k in env}
         os.environ.update(env)  # a spawned child reads them before OpenMP and BLAS start

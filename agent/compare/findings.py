@@ -13,6 +13,10 @@ import numpy as np
 
 from agent.compare.cells import (Cell, Tables, avg_ci, best_cells, cells_of, fmt, label, name, overall,
                                  ranked_cells, several_modes, several_profiles)
+from agent.compare.stats import compare
+from agent.compare.stats import detectable_difference, seeds_needed
+from agent.compare.stats import mean_interval
+from agent.latency import load
 
 
 def headline_pairs(tables: Tables) -> list[tuple[Cell, Cell, str]]:
@@ -38,8 +42,6 @@ def headline_pairs(tables: Tables) -> list[tuple[Cell, Cell, str]]:
 
 
 def comparison_section(tables: Tables) -> list[str]:
-    from agent.compare.stats import compare
-
     pairs = headline_pairs(tables)
     if not pairs:
         return []
@@ -76,7 +78,6 @@ def diff_text(c: Any) -> str:
 def cell_summary(cell: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """One cell over its scenarios: the paper's best / avg (mean of the scenarios' means, with the
     stratified bootstrap interval), captures, failures, charged latency and tokens per decision."""
-    from agent.compare.stats import mean_interval
 
     rows = list(cell.values())
     avg, lo, hi = mean_interval({sc: row["values"] for sc, row in cell.items()})
@@ -139,7 +140,6 @@ def summary_section(tables: Tables) -> list[str]:
 def paper_section(tables: Tables) -> list[str]:
     """Per model, every strategy and reply mode it flew, in the paper's layout (best / avg over the
     scenarios), the best one marked and tested against the runner-up."""
-    from agent.compare.stats import compare
 
     cells = cells_of(tables)
     models = ranked_cells(tables)
@@ -181,7 +181,6 @@ def paper_section(tables: Tables) -> list[str]:
 def grammar_section(tables: Tables) -> list[str]:
     """What the grammar changes, per model and strategy: free text against text-then-call against the
     call alone, in failures, control (average CA) and latency."""
-    from agent.compare.stats import compare
 
     cells = cells_of(tables)
     by: dict[tuple[str, str, str], dict[str, Cell]] = defaultdict(dict)
@@ -223,8 +222,6 @@ def grammar_section(tables: Tables) -> list[str]:
 
 
 def power_section(tables: Tables) -> list[str]:
-    from agent.compare.stats import detectable_difference, seeds_needed
-
     cells = cells_of(tables)
     if not cells:
         return []
@@ -252,7 +249,6 @@ def power_section(tables: Tables) -> list[str]:
 
 def cost_model_section(records: list[dict[str, Any]], out: Path) -> list[str]:
     """Each cost model's coefficients and fit: in its calibration, and over this study's episodes."""
-    from agent.latency import load
 
     by_file: Tables = defaultdict(list)
     for rec in records:

@@ -23,6 +23,9 @@ from typing import Any
 
 from agent.compare.executor import Event, Executor, LocalExecutor
 from agent.compare.study import Profile, StudyError
+from agent.compare.limits import usable_cores
+from agent.transcript import plain
+from backends.secrets import secrets
 
 EXTRA_HINT = "the ray executor needs Ray: pip install -e '.[ray]' (make setup installs it)"
 _task: Any = None  # the remote function, made on first use so that importing this module needs no Ray
@@ -141,8 +144,6 @@ class RayExecutor(Executor):
             if self.address:
                 ray.init(address=self.address, log_to_driver=False, logging_level="WARNING")
             else:
-                from agent.compare.limits import usable_cores
-
                 with _loopback_node(ray):
                     ray.init(address="local", num_cpus=len(usable_cores()), include_dashboard=False,
                              log_to_driver=False, logging_level="WARNING", _node_ip_address="127.0.0.1")
@@ -165,9 +166,6 @@ class RayExecutor(Executor):
         return self.workers or sys.maxsize
 
     def start(self, batch_id: int, spec: dict[str, Any]) -> None:
-        from agent.transcript import plain
-        from backends.secrets import secrets
-
         profile = Profile(**spec["jobs"][0]["profile"])
         self._connect()
         # a task's arguments live in the cluster's object store and its dashboards: redacted, as every file is

@@ -21,6 +21,10 @@ from agent.compare.cells import fmt as _fmt, job_mode, label as _label, name as 
 from agent.compare.store import ResultStore
 from backends.secrets import redact, secrets
 from agent.compare.study import StudyError
+from agent import games
+from agent import transcript as tr
+from agent.compare.stats import mean_interval, wilson_interval
+from agent.plots import steps_array
 
 COLUMNS = [
     ("subject", "model / baseline"), ("strategy", "strategy"), ("mode", "mode"), ("episodes", "n"),
@@ -86,7 +90,6 @@ def _meta(rec: dict[str, Any]) -> dict[str, Any]:
 
 def _game_columns(scenario: str) -> list[tuple[str, str]]:
     """The report's columns for a scenario: pe1's, or the game's own in place of pe1's metrics."""
-    from agent import games
 
     game = games.for_scenario(scenario)
     if not game.report_columns:
@@ -97,8 +100,6 @@ def _game_columns(scenario: str) -> list[tuple[str, str]]:
 
 def aggregate(records: list[dict[str, Any]], metric: str = METRIC) -> dict[str, list[dict[str, Any]]]:
     """Rows per scenario: one per (model or baseline, strategy, mode, profile), over its episodes."""
-    from agent import games
-    from agent.compare.stats import mean_interval, wilson_interval
 
     groups: dict[tuple[str, str, str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for rec in records:
@@ -338,7 +339,6 @@ def _save(fig: Any, ax: Any, path: Path, plt: Any) -> Path:
 
 def _primary_label(tables: dict[str, list[dict[str, Any]]]) -> str:
     """The plots' y axis: what each row's `avg` is (pe1: closest approach; other games say)."""
-    from agent import games
 
     labels = {games.for_scenario(s).primary[1] for s in tables}
     return labels.pop() if len(labels) == 1 else "average of each game's primary metric (lower is better)"
@@ -408,8 +408,6 @@ def _series(rec: dict[str, Any], root: Path) -> tuple[Any, Any] | None:
     path = root / rec.get("transcript", "")
     if not rec.get("transcript") or not path.exists():
         return None
-    from agent import transcript as tr
-    from agent.plots import steps_array
 
     obs = steps_array(tr.read(path))
     return obs[:, 0], np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)

@@ -33,6 +33,11 @@ from agent.compare import calibration
 from agent.compare.executor import Executor, LocalExecutor, max_workers
 from agent.compare.store import AppendError, ResultStore
 from agent.compare.study import Job, Study, StudyError
+from agent.latency import load
+from backends import BackendError
+from backends.registry import models_toml_path
+import backends
+import sim
 
 RESULTS = "results.jsonl"
 LOCK = ".lock"
@@ -141,9 +146,6 @@ _UNSET = "(not set)"
 
 
 def _engine(job: Job) -> str | None:
-    import backends
-    from backends import BackendError
-
     try:
         return backends.engine_for(job.model, job.backend, base_url=job.base_url) if job.model else None
     except BackendError:
@@ -156,8 +158,6 @@ def settings(job: Job) -> dict[str, Any]:
     entry's), the simulator revision. The code's commit is not here: every commit would orphan
     every record; what a commit changes in results is kept apart by the simulator revision, and
     `agent.compare.diff` shows what moved between two commits' folders."""
-    import backends
-    import sim
 
     out: dict[str, Any] = {f"[run] {k}": v for k, v in sorted(job.run.items())}
     out.update({f"[env] {k}": v for k, v in sorted(job.env.items())})
@@ -207,8 +207,6 @@ class _CostDigests:
             return None
         path = self.costs.dir / calibration.file_name(job.to_dict())
         if path not in self._seen:
-            from agent.latency import load
-
             try:
                 self._seen[path] = load(path).digest()
             except ValueError:
@@ -289,7 +287,6 @@ def batch_spec(jobs: list[Job], out: Path, study: Study, prepare: str | None,
                costs: "calibration.StudyCostModels | None" = None) -> dict[str, Any]:
     """What a worker needs to fly a batch anywhere: the jobs (each with its cost model when latency
     is calibrated), the driver's models.toml and files."""
-    from backends.registry import models_toml_path
 
     reg_path = models_toml_path()
     try:

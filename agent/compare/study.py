@@ -29,6 +29,16 @@ import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+from agent import games
+from agent.build import MODES
+from agent.compare.calibration import WORKLOADS
+from agent.games.base import POLICIES
+from agent.loop import MAX_STEP
+from agent.loop import check_latency
+from agent.strategies import StrategyError, parse
+from backends import BackendError
+import backends
+import sim
 
 BUILTIN_PROFILES: dict[str, dict[str, Any]] = {
     # 1 thread and 2 GiB: the class of flight computer the paper's future work worries about.
@@ -98,7 +108,6 @@ class Job:
     @property
     def game(self) -> str:
         """The KSPDG game of the scenario (pe1, lbg1, sb1): an operator flies one game."""
-        import sim
 
         return sim.game_of(self.scenario)
 
@@ -166,7 +175,6 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
              f"profile {name!r}: memory_gib {merged['memory_gib']:g} is below {MIN_MEMORY_GIB:g} GiB, less than a "
              "worker process maps before any model (0 = no cap)")
     _require(merged["n_ctx"] <= MAX_N_CTX, where, f"profile {name!r}: n_ctx {merged['n_ctx']} is more than {MAX_N_CTX:,}")
-    from agent.loop import check_latency
 
     try:
         latency = check_latency(merged["latency"])
@@ -189,8 +197,6 @@ def _seeds(value: Any, where: str, what: str) -> list[int]:
 
 def _check_run(run: dict[str, Any], where: str) -> None:
     """[run]'s values, checked before anything flies (a worker would fail every episode on them)."""
-    from agent.build import MODES
-    from agent.loop import MAX_STEP
 
     def number(key: str, ok: Any, what: str) -> None:
         v = run.get(key)
@@ -210,8 +216,6 @@ def _check_run(run: dict[str, Any], where: str) -> None:
 
 def _check_model(name: Any, backend: str | None, base_url: str | None, where: str) -> None:
     """A model the registry knows (on a backend it runs on), or a path or id with its backend named."""
-    import backends
-    from backends import BackendError
 
     _require(isinstance(name, str) and name, where, f"model {name!r}: give a models.toml name, a GGUF path or an id")
     try:
@@ -222,9 +226,6 @@ def _check_model(name: Any, backend: str | None, base_url: str | None, where: st
 
 def build(data: dict[str, Any], where: str = "<study>") -> Study:
     """Validate a parsed study and expand it into jobs."""
-    import sim
-    from agent.policies import POLICIES
-    from agent.strategies import StrategyError, parse
 
     unknown = sorted(set(data) - TOP_KEYS)
     _require(not unknown, where, f"unknown key {unknown[0] if unknown else ''!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
@@ -242,8 +243,6 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         _require(s in sim.ALL_SCENARIOS, where, f"unknown scenario {s!r}; valid: {', '.join(sim.ALL_SCENARIOS)}")
     seeds = _seeds(data.get("seeds", 1), where, "seeds")
 
-    from agent.build import MODES
-
     run_mode = data.get("run", {}).get("mode", "constrained") if isinstance(data.get("run"), dict) else "constrained"
     modes = data.get("modes", [run_mode])
     _require(isinstance(modes, list) and modes and all(m in MODES for m in modes), where,
@@ -254,7 +253,6 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
              'e.g. skip = [{ model = "smollm2-135m", mode = "free" }]')
     strategies = data.get("strategies", ["augmented+fewshot"])
     _require(isinstance(strategies, list) and strategies, where, "strategies must be a non-empty list")
-    from agent import games
 
     for s in strategies:
         try:
@@ -276,7 +274,6 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     calibration = data.get("calibration", {})
     _require(isinstance(calibration, dict) and not (set(calibration) - CALIBRATION_KEYS), where,
              f"[calibration] allows only {', '.join(sorted(CALIBRATION_KEYS))}")
-    from agent.compare.calibration import WORKLOADS
 
     workload = calibration.get("workload", "standard")
     _require(workload in WORKLOADS, where, f"[calibration] workload {workload!r} is unknown; choose from {', '.join(WORKLOADS)}")

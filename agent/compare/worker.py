@@ -28,6 +28,17 @@ from typing import Any
 
 from agent.compare.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
 from backends.base import is_out_of_memory
+from agent import transcript as tr
+from agent.build import build_operator
+from agent.compare import environment
+from agent.latency import CostModel
+from agent.plots import steps_array
+from agent.transcript import plain
+from backends import BackendError
+from backends.registry import cache_dir
+from backends.registry import resolve_path
+from backends.secrets import secrets
+import backends
 
 Emit = Callable[[dict[str, Any]], None]
 NOT_APPLICABLE_REMOTE = ["threads", "memory_gib"]  # a served model runs on the server's compute
@@ -84,17 +95,12 @@ def distance_series(transcript: Path) -> dict[str, list[float]]:
     """Mission time and distance at every step, so reports can plot without the transcripts."""
     import numpy as np
 
-    from agent import transcript as tr
-    from agent.plots import steps_array
-
     obs = steps_array(tr.read(transcript))
     d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
     return {"t": [round(float(x), 2) for x in obs[:, 0]], "distance": [round(float(x), 2) for x in d]}
 
 
 def _operator(job: dict[str, Any]) -> Any:
-    from agent.build import build_operator
-
     run = job["run"]
     if job["policy"]:
         return build_operator(policy=job["policy"], episode_timeout=float(job["env"].get("episode_timeout", 240.0)),
@@ -118,8 +124,6 @@ def use_registry(registry: dict[str, str] | None) -> None:
     except OSError:
         same = False
     if not same:
-        from backends.registry import cache_dir
-
         digest = hashlib.sha256(registry["text"].encode()).hexdigest()[:16]
         path = cache_dir() / ".registries" / f"models-{digest}.toml"
         if not path.is_file():
@@ -137,10 +141,6 @@ def resolve_model(job: dict[str, Any], driver: dict[str, Any]) -> bool:
 
     Raises BackendError naming the model, this machine and the fix when it cannot be had here.
     """
-    import backends
-    from backends import BackendError
-    from backends.registry import resolve_path
-
     if job["policy"]:
         return False
     name, host = job["model"], socket.gethostname()
@@ -216,10 +216,6 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
     prepare (optional `module:function(operator, job) -> dict`, e.g. a latency calibration; its
     result goes into every record of the batch).
     """
-    from agent.compare import environment
-    from agent.transcript import plain
-    from backends.secrets import secrets
-
     jobs = spec["jobs"]
     first = jobs[0]
     profile = first["profile"]
@@ -281,7 +277,6 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
             for job in jobs:
                 send(job, "error", error=f"no cost model for latency 'calibrated': {cost_error or 'none was given'}")
             return
-        from agent.latency import CostModel
 
         cost_model = CostModel.from_dict(cost_data)
         state["cost_model"] = {"file": cost_data.get("file"), "dir": cost_data.get("dir"), "digest": cost_model.digest()}

@@ -9,7 +9,7 @@ import pytest
 import backends
 import sim
 from agent import LLMOperator, run_episode
-from agent.prompts import CORRECTION
+from agent.operator import CORRECTION
 from agent.transcript import read
 from tests.servers import FaultProxy, reply_text, tool_arguments
 

@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+import sim
+from agent.decision import Command, OperatorDecision
 from sim import observation as ob
 
 # Look-ahead [s] and fuel weight [m/kg]; against E2's random evader shorter plans and less thrift
@@ -134,8 +136,6 @@ class MPCPolicy:
     def set_scenario(self, name: str) -> None:
         """The scenario the next episodes fly: its evader rules are part of the model (E2's draws
         are unknown, so its model is their mean, a coasting evader, looked at over a shorter horizon)."""
-        import sim
-
         sc = sim.scenarios.lookup(name)
         random = sc.evader_policy == 2
         self._model = f"pe1_e{1 if random else sc.evader_policy}_i{sc.initial_orbits}"
@@ -182,8 +182,6 @@ class MPCPolicy:
 
     def _model_env(self, observation: np.ndarray, rows: int) -> Any:
         """A batch of `rows` model episodes for one decision (the pursuer's mass as observed)."""
-        import sim
-
         if self._model is None:
             raise ValueError("MPCPolicy needs the scenario it flies: MPCPolicy('pe1_e3_i3') or set_scenario(name)")
         roll = {} if self.roll_deg is None else {"roll_deg": self.roll_deg}
@@ -283,8 +281,6 @@ class MPCPolicy:
         return best, {"cost": best_cost, **(best_pred or {})}
 
     def decide(self, observation: np.ndarray) -> Any:
-        from agent.operator import Command, OperatorDecision
-
         start = time.perf_counter()
         throttle, pred = self.plan(observation)
         self.hold(throttle, self.frame)

@@ -5,9 +5,12 @@ a prompt and the comparison can count exactly what each style costs in tokens.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from agent.features import Features
+from agent.games.base import tight, vec  # noqa: F401 (pe1's texts use them; re-exported)
+from agent.games.pe1.features import Features
 from sim import frames
 
 GENERAL_SYSTEM = (
@@ -46,7 +49,6 @@ COMPACT_LEGEND = (
     "approach if neither of you thrusts: its time from now [s], distance d1 [m] and direction u1."
 )
 
-CORRECTION = "Error: you did not call a function. Remember to use {function} at the end of every response."
 
 COT_QUESTION = "Given these observations {observation}, what is the best throttle to capture evader?"
 
@@ -64,16 +66,6 @@ COT_EXAMPLE_REPLY = (
     "direction in the z axis. This means we should apply throttles to move left, forward and up. "
     'Therefore we should call perform_action({"ft": "forward", "rt": "left", "dt": "up"}).'
 )
-
-
-def vec(v: np.ndarray, digits: int) -> str:
-    """A vector the way the paper printed it: (x, y, z), rounded."""
-    return "(" + ", ".join(str(round(float(x), digits)) for x in v) + ")"
-
-
-def tight(v: np.ndarray, digits: int) -> str:
-    """A vector in the fewest characters: no spaces, no trailing zeros, no minus on zero."""
-    return "(" + ",".join(f"{round(float(x), digits) + 0.0:g}" for x in v) + ")"
 
 
 def raw_observation(f: Features) -> str:
@@ -183,3 +175,31 @@ def cot_message(f: Features, with_example: bool) -> str:
 def _unit(v: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else np.zeros(3)
+
+
+def system_prompt(strategy: Any, instructions: str | None = None) -> str:
+    """A strategy's system message on pe1; `instructions` (free mode) tells the model how to write its call."""
+    if strategy.style == "tuned":
+        text = TUNED_DISCRETE_SYSTEM if strategy.action_name == "perform_action" else TUNED_SYSTEM
+    else:
+        text = {"cot": COT_SYSTEM, "finetuned": FINETUNED_SYSTEM}.get(strategy.style, GENERAL_SYSTEM)
+    if strategy.style == "compact":
+        text += COMPACT_LEGEND
+    if instructions:
+        text += " " + instructions
+    return text
+
+def user_message(strategy: Any, features: Features, first: bool) -> str:
+    """The observation as `strategy` words it on pe1; `first` marks the episode's first message."""
+    if strategy.style == "cot":
+        return cot_message(features, with_example=first)
+    if strategy.style == "verbose":
+        return verbose_observation(features)
+    if strategy.style == "tuned" and strategy.action_name == "perform_action":
+        return vessel_observation(features)  # the frame its keys push along
+    if strategy.style in ("compact", "tuned"):
+        return compact_observation(features)
+    text = raw_observation(features)
+    if strategy.style == "finetuned":
+        text += "\nrelative position to the evader (x,y,z): " + vec(features.relative.position, 1) + " [m]"
+    return text

@@ -2,7 +2,7 @@
 
 In the paper's spirit (its pe1 prompt, section 3.1): the observation is augmented with the
 relative state of the Lady and of the Guard and with the closest approach to each if nobody
-thrusts; the hand-written replies (`agent/data/fewshot_lbg1.toml`) approach the Lady, sidestep a
+thrusts; the hand-written replies (`agent/games/lbg1/fewshot.toml`) approach the Lady, sidestep a
 Guard that comes near, then intercept and brake as the paper's do; the system prompt states the
 goal and KSPDG's score. Relative vectors follow the project's convention (target minus Bandit);
 the verbose style prints Bandit minus target, as the paper's Fig. 2 did, and says so.
@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from agent.fewshot import FewShotSchedule, load_responses
-from agent.games import Approach, Game, metric, unit
-from agent.prompts import tight, vec
+from agent.games.base import POLICIES, Approach, Game, metric, tight, unit, vec
+from agent.games.pe1.lambert import LambertPolicy
+from agent.games.pe1.policies import NaivePolicy, PredictivePolicy
 from sim import predict
 from sim.lady_bandit_guard import OBS
 
@@ -236,20 +237,16 @@ def status(o: np.ndarray) -> str:
 # ---- baselines ----------------------------------------------------------------------------------------
 
 def fewshot() -> FewShotSchedule:
-    return FewShotSchedule(load_responses(basis=BASIS, quantities=QUANTITIES, packaged="data/fewshot_lbg1.toml"))
+    return FewShotSchedule(load_responses(basis=BASIS, quantities=QUANTITIES, packaged="games/lbg1/fewshot.toml"))
 
 
 def make_policy(name: str, **options: Any) -> Any:
     """`naive`, `predictive` or `lambert` for lbg1 (the obs keeps pe1's layout for the Bandit and Lady)."""
-    from agent.policies import NaivePolicy, PredictivePolicy, POLICIES
-
     if name == "naive":
         return NaivePolicy()
     if name == "predictive":
         return PredictivePolicy(fewshot(), observe=observe, **options)
     if name == "lambert":
-        from agent.lambert import LambertPolicy
-
         return LambertPolicy(**options)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")
 

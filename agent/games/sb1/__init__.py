@@ -5,7 +5,7 @@ the Sun's side: there KSPDG's reward is +1. The augmented observation gives the 
 geometry (the angle at the evader between the Sun and the blocker, the reward now), the blocking
 point's relative position and the closest approach to it if the blocker coasts, and a "hold"
 throttle that cancels the relative velocity while closing the offset in about 10 s. The
-hand-written replies (`agent/data/fewshot_sb1.toml`) approach, intercept and brake as the paper's
+hand-written replies (`agent/games/sb1/fewshot.toml`) approach, intercept and brake as the paper's
 do, then hold. The system prompt states the goal and KSPDG's score (the reward integral, higher is
 better).
 
@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from agent.fewshot import FewShotSchedule, load_responses
-from agent.games import Approach, Game, metric, unit
-from agent.lambert import LambertPolicy
-from agent.prompts import tight, vec
+from agent.decision import INERTIAL, Command, OperatorDecision
+from agent.games.base import POLICIES, Approach, Game, metric, tight, unit, vec
+from agent.games.pe1.lambert import LambertPolicy
+from agent.games.pe1.policies import PredictivePolicy
 from sim import constants as C
 from sim import predict
 from sim.sun_blocking import REWARD_DECAY_COEF, SUN, TARGET_VIEWING_DISTANCE
@@ -219,7 +220,7 @@ def status(o: np.ndarray) -> str:
 # ---- baselines ----------------------------------------------------------------------------------------
 
 def fewshot() -> FewShotSchedule:
-    responses = load_responses(basis=BASIS, quantities=QUANTITIES, packaged="data/fewshot_sb1.toml")
+    responses = load_responses(basis=BASIS, quantities=QUANTITIES, packaged="games/sb1/fewshot.toml")
     return FewShotSchedule(responses, ordered=True)  # stages: once holding, never approach again
 
 
@@ -235,8 +236,6 @@ class NaiveBlocker:
         return {"policy": self.name}
 
     def decide(self, observation: np.ndarray) -> Any:
-        from agent.operator import INERTIAL, Command, OperatorDecision
-
         start = time.perf_counter()
         o = np.asarray(observation, dtype=float)
         u = unit(o[9:12] + TARGET_VIEWING_DISTANCE * o[SUN] - o[3:6])
@@ -253,8 +252,6 @@ class LambertBlocker(LambertPolicy):
 
 def make_policy(name: str, **options: Any) -> Any:
     """`naive`, `predictive` or `lambert` for sb1."""
-    from agent.policies import POLICIES, PredictivePolicy
-
     if name == "naive":
         return NaiveBlocker()
     if name == "predictive":

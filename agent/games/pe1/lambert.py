@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.decision import BODY, Command, OperatorDecision
 from sim import constants as C
 from sim import frames
 from sim import observation as ob
@@ -91,8 +92,6 @@ class LambertPolicy:
         return best[1], best[2]
 
     def decide(self, observation: np.ndarray) -> Any:
-        from agent.operator import BODY, Command, OperatorDecision
-
         start = time.perf_counter()
         obs = np.asarray(observation, dtype=float)
         planned = self.plan(obs)

@@ -4,11 +4,11 @@
   throttle toward the evader (SpaceGym's naive agent).
 - `predictive`: the paper's few-shot rules applied at every decision with no model: what the LLM
   is told to do, flown perfectly. Its gap to a model is the model's own contribution.
-- `lambert`: see `agent.lambert`.
-- `mpc`: see `agent.mpc` (sampling MPC over the batched simulator; the expert demonstrations copy).
+- `lambert`: see `agent.games.pe1.lambert`.
+- `mpc`: see `agent.games.pe1.mpc` (sampling MPC over the batched simulator; the expert demonstrations copy).
 
-These are pe1's; `make_policy(name, game=...)` gives another game's baselines of the same names
-(`agent.games`).
+These are pe1's; `agent.games.make_policy(name, game=...)` gives another game's baselines of the
+same names (lbg1 and sb1 build theirs on these classes).
 """
 from __future__ import annotations
 
@@ -17,9 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from agent.features import observe
+from agent.games.pe1.features import observe
 from agent.fewshot import FewShotSchedule
-from agent.operator import BODY, INERTIAL, Command, OperatorDecision
+from agent.games.base import POLICIES
+from agent.games.pe1.lambert import LambertPolicy
+from agent.games.pe1.mpc import MPCPolicy
+from agent.decision import BODY, INERTIAL, Command, OperatorDecision
 from sim.frames import DEFAULT_ROLL_DEG
 
 
@@ -69,25 +72,14 @@ class PredictivePolicy:
             action={"throttle": [float(x) for x in throttle], "rule": rule.name if rule else None})
 
 
-POLICIES = ("naive", "predictive", "lambert", "mpc")
-
-
-def make_policy(name: str, game: str | None = None, **options: Any) -> Any:
-    """A baseline by name, for `game`'s scenarios (pe1 when None); unknown names list the choices."""
-    if game not in (None, "pe1"):
-        from agent import games
-
-        return games.get(game).make_policy(name, **options)
+def make_policy(name: str, **options: Any) -> Any:
+    """A pe1 baseline by name; unknown names list the choices."""
     if name == "naive":
         return NaivePolicy()
     if name == "predictive":
         return PredictivePolicy(**options)
     if name == "lambert":
-        from agent.lambert import LambertPolicy
-
         return LambertPolicy(**options)
     if name == "mpc":
-        from agent.mpc import MPCPolicy
-
         return MPCPolicy(**options)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")

@@ -1,0 +1,90 @@
+"""What every game's operator half is made of: the `Game` record and the helpers its features share.
+
+The game modules (`agent.games.pe1`, `.lbg1`, `.sb1`, or one a user registers) build on this module
+alone of the games package, so the registry that loads them (`agent.games`) is above them all.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight"]
+
+#: the baselines every game names (`make_policy(name)`); a game may refuse one it has not
+POLICIES = ("naive", "predictive", "lambert", "mpc")
+
+
+@dataclass(frozen=True)
+class Game:
+    """One game's operator-side pieces (see the module docstring)."""
+
+    name: str
+    observe: Callable[..., Any]  # (observation, horizon, roll_deg) -> features (roll: the body frame's)
+    system_prompt: Callable[[Any, str | None], str]  # (strategy, free-mode instructions) -> text
+    user_message: Callable[[Any, Any, bool], str]  # (strategy, features, first) -> text
+    fewshot: Callable[[], Any]  # -> a fresh FewShotSchedule of the game's replies
+    make_policy: Callable[..., Any]  # (name, **options) -> a baseline operator
+    styles: tuple[str, ...]  # the observation styles the game words
+    status: Callable[[np.ndarray], str]  # the live line's distances for an observation
+    table: Sequence[tuple[str, Callable[[Any], str]]] = ()  # `agent run`'s columns (header, cell)
+    report_columns: Sequence[tuple[str, str]] = ()  # `agent compare`'s game columns (key, header)
+    summarise: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None  # results -> those keys
+    primary: tuple[str, str] = ("avg", "average closest approach [m]")  # the plots' y axis
+    metrics: tuple[str, ...] = field(default_factory=tuple)  # info keys an episode result keeps
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """v / |v|, or zeros for a zero vector."""
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else np.zeros(3)
+
+
+class Approach:
+    """What every game's features derive from a target: `relative` (target minus own vessel, set by
+    the game) and `closest` (`sim.predict.ClosestApproach` to it if nobody thrusts)."""
+
+    relative: np.ndarray
+    closest: Any
+
+    @property
+    def distance(self) -> float:
+        return float(np.linalg.norm(self.relative))
+
+    @property
+    def u(self) -> np.ndarray:
+        """Direction to accelerate to approach the target now."""
+        return unit(self.relative)
+
+    @property
+    def u1(self) -> np.ndarray:
+        """Direction to the target at the predicted closest approach."""
+        return np.asarray(self.closest.direction, dtype=float)
+
+    @property
+    def t1(self) -> float:
+        """Seconds to the predicted closest approach."""
+        return float(self.closest.time)
+
+    @property
+    def t1_ahead(self) -> float:
+        """t1 when an approach lies ahead, else infinity: on a shared circular orbit the range is
+        constant and the "closest approach" is now, which is no cue to intercept or brake."""
+        return self.t1 if float(self.closest.distance) < self.distance - 1.0 else np.inf
+
+
+def metric(result: Any, key: str) -> float:
+    """One of an episode's KSPDG metrics, from an EpisodeResult or its stored dict (nan if absent)."""
+    return float((result.metrics if hasattr(result, "metrics") else result["metrics"]).get(key, float("nan")))
+
+
+def vec(v: np.ndarray, digits: int) -> str:
+    """A vector the way the paper printed it: (x, y, z), rounded."""
+    return "(" + ", ".join(str(round(float(x), digits)) for x in v) + ")"
+
+
+def tight(v: np.ndarray, digits: int) -> str:
+    """A vector in the fewest characters: no spaces, no trailing zeros, no minus on zero."""
+    return "(" + ",".join(f"{round(float(x), digits) + 0.0:g}" for x in v) + ")"
