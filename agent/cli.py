@@ -1,4 +1,5 @@
-"""The `agent` command: run, replay, models, compare.
+"""The `agent` command: run, replay, models, and the subcommands of the packages above agent/
+(`compare` from `comparison`, `training`'s, `serve` from `kspserver`), plugged in by entry point.
 
 Every mistake a user can make (unknown scenario, strategy, model or backend, an extra not
 installed, a model not fetched) ends in one line naming the fix and exit status 2, never a
@@ -10,6 +11,7 @@ import argparse
 import json
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,8 @@ from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENA
 from agent.games.base import POLICIES
 from agent import games
 from agent import transcript as tr
+from agent.calibration import for_backend
+from agent.transcript import AppendError, append_line, repair
 from agent.fewshot import FewShotConfigError
 from agent.live import console, results_table, status_line
 from agent.loop import DEFAULT_ACTION_DURATION
@@ -43,9 +47,8 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     Each is raised only where a user's input (flags, study and models files, model files,
     servers) is checked; every other exception is a defect of ours and keeps its traceback.
     """
-    from agent.compare.study import StudyError
-
-    return (UsageError, StrategyError, FewShotConfigError, StudyError, BackendError)
+    plugged = tuple(err for plugin in _plugins() for err in getattr(plugin, "USER_ERRORS", ()))
+    return (UsageError, StrategyError, FewShotConfigError, BackendError, *plugged)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -111,10 +114,6 @@ def _parser() -> argparse.ArgumentParser:
     v = msub.add_parser("verify", help="check installed models against their sha256")
     v.add_argument("names", nargs="*")
 
-    cmp_ = sub.add_parser("compare", help="run a study (models x strategies x scenarios x seeds) and report")
-    from agent.compare.cli import add_arguments
-
-    add_arguments(cmp_)
     for plugin in _plugins():
         plugin.add_parser(sub)
     return p
@@ -123,15 +122,17 @@ def _parser() -> argparse.ArgumentParser:
 def _plugins() -> list[Any]:
     """Subcommand modules of packages layered above `agent` (e.g. `training`), found by entry point.
 
-    Each module has `add_parser(subparsers)`, whose parsers set `func(args) -> int`; agent never
-    imports those packages itself, so the dependency stays one way.
+    Each module has `add_parser(subparsers)`, whose parsers set `func(args) -> int`, and may name
+    its user-error types in `USER_ERRORS` (one line, exit status 2); agent never imports those
+    packages itself, so the dependency stays one way. Loaded once per process.
     """
-    from importlib import metadata
+    global _PLUGINS
+    if _PLUGINS is None:
+        _PLUGINS = [ep.load() for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name)]
+    return _PLUGINS
 
-    modules = []
-    for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
-        modules.append(ep.load())
-    return modules
+
+_PLUGINS: list[Any] | None = None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,10 +147,6 @@ def main(argv: list[str] | None = None) -> int:
             return _replay(args)
         if args.command == "models":
             return _models(args)
-        if args.command == "compare":
-            from agent.compare.cli import run as compare_run
-
-            return compare_run(args)
         if hasattr(args, "func"):
             return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -205,8 +202,6 @@ def _run(args: argparse.Namespace) -> int:
                               text_chars=args.text_chars, api_key_env=args.api_key_env,
                               allow_insecure=args.allow_insecure, sha256=args.sha256)
     out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
-    from agent.compare.store import AppendError, append_line, repair
-
     repair(out / "results.jsonl")  # a line cut by a killed run: the next one must not glue onto it
     con = console()
     for option in getattr(getattr(operator, "backend", None), "not_applicable", ()):
@@ -217,8 +212,6 @@ def _run(args: argparse.Namespace) -> int:
         con.print("a baseline asks no model: under --latency calibrated its decisions cost no mission time")
         latency = "none"
     elif latency == "calibrated" or args.cost_model:
-        from agent.compare.calibration import for_backend
-
         def announce(path: Path) -> None:
             con.print(f"[yellow]no cost model yet for {operator.backend.model_name} with "
                       f"{operator.backend.threads} thread(s) on this machine: calibrating once (a few minutes; "

@@ -46,7 +46,6 @@ from agent.loop import DEFAULT_ACTION_DURATION
 from sim.frames import DEFAULT_ROLL_DEG
 import sim
 
-OBS_LEN = {"pe1": ob.LEN, "lbg1": 21, "sb1": 18}  # KSPDG observation lengths per game
 IDLE_S = 0.1  # [s] the soonest get_action answers (the module docstring says why)
 
 try:  # pragma: no cover - exercised only where KSPDG is installed
@@ -73,13 +72,13 @@ class LLMOperatorAgent(KSPDGBaseAgent):
 
         if operator is None:
             operator = build_operator(model=model, backend=backend, strategy=strategy, scenario=scenario, **options)
-        if roll_deg is None:
+        if roll_deg is None:  # the scenario's, from its game's registry entry
             roll_deg = sim.roll_of(scenario) if scenario else DEFAULT_ROLL_DEG
         self.roll_deg = float(roll_deg)
 
         game = (getattr(getattr(operator, "game", None), "name", None) or options.get("game")
                 or (sim.game_of(scenario) if scenario else "pe1"))
-        self.obs_len = OBS_LEN[game]  # what a sound observation of this game holds
+        self.obs_len = sim.games.obs_length(game)  # what a sound observation of this game holds (its registry entry)
         if hasattr(operator, "roll_deg"):
             operator.roll_deg = self.roll_deg
         self.operator = operator

@@ -2,7 +2,7 @@
 
 Why: charging wall time (`latency = "measured"`) makes an episode depend on whatever else the
 machine was doing, so a study cannot be rerun and models cannot be ranked. A `CostModel` is fitted
-once per model, compute profile and machine, on real decisions (`agent.compare.calibration`), and
+once per model, compute profile and machine, on real decisions (`agent.calibration`), and
 stored as JSON with the machine, the load and the fit. Each decision is then charged
 
     predicted = sum_i coefficient_i * feature_i          (see FEATURES; milliseconds)

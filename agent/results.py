@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.dynamics import INFO_KEYS as METRICS  # KSPDG's metric names, as the simulator reports them
+from sim.pe1.kernel import INFO_KEYS as METRICS  # KSPDG's metric names, as the simulator reports them
 
 
 @dataclass

@@ -5,11 +5,13 @@ action, error, latency, tokens; `label`: an expert's action for the same observa
 asked, as DAgger records it), `step` (the observation after each simulator step, for plots) and
 `result` (the episode's metrics). Secrets never reach the file: every configured API key (and
 anything shaped like a credential) is redacted from every string on the way out, whatever put
-it there (`backends.secrets`).
+it there (`backends.secrets`). `append_line` / `repair`: a results file's whole-or-nothing appends
+(`agent run`'s `results.jsonl`, and a study's through `comparison.running.store`).
 """
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -37,6 +39,43 @@ def plain(obj: Any, secrets: list[str]) -> Any:
 def to_json_line(record: dict[str, Any], secrets: list[str] | None = None) -> str:
     """One record as a JSON line, redacted (`secrets`: the key values, default the current ones)."""
     return json.dumps(plain(record, current_secrets() if secrets is None else secrets), allow_nan=True) + "\n"
+
+
+class AppendError(OSError):
+    """A record that could not be written; the file is as it was before the attempt."""
+
+
+def repair(path: str | Path) -> bool:
+    """Drop a partial last line left by a killed writer; True when there was one."""
+    p = Path(path)
+    if not p.exists() or p.stat().st_size == 0:
+        return False
+    with open(p, "r+b") as f:
+        data = f.read()
+        if data.endswith(b"\n"):
+            return False
+        f.truncate(data.rfind(b"\n") + 1)
+    return True
+
+
+def append_line(path: str | Path, line: str) -> None:
+    """Append `line` (ending in a newline) whole, or leave the file as it was and raise AppendError."""
+    data = line.encode("utf-8")
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        start = os.fstat(fd).st_size
+        try:
+            written = os.write(fd, data)
+            while written < len(data):  # a short write: the rest, or the error that stopped it
+                written += os.write(fd, data[written:])
+        except OSError as exc:
+            try:
+                os.ftruncate(fd, start)
+            except OSError:
+                pass  # cannot even cut it back: `repair` drops the tail on the next run
+            raise AppendError(exc.errno, f"cannot append to {path} ({exc.strerror}); the line was not written") from None
+    finally:
+        os.close(fd)
 
 
 class TranscriptWriter:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from kspserver.world import Vessel, World
 from sim import frames as F
-from sim import sun as S
+from sim.sb1 import sun as S
 
 __all__ = ["Registry", "Frame", "Body", "VesselObj", "Part", "LH_CBCI"]
 

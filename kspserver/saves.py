@@ -16,7 +16,7 @@ import numpy as np
 import sim
 from kspserver.world import Vessel
 from sim import constants as C
-from sim import lady_bandit_guard as LBG
+from sim.lbg1 import env as LBG
 
 __all__ = ["SAVES", "Save", "build"]
 

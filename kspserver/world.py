@@ -4,8 +4,8 @@ clients set, advanced on KSP's 0.02 s physics tick as wall-clock time passes.
 Why a world of its own and not a `sim` env: in the game every vessel is flown by somebody's kRPC
 calls (the agent's environment, KSPDG's bot threads), so the server holds no policy; `sim`'s envs
 have KSPDG's bots built into their kernels. The physics is `sim`'s: its starting states, its
-vehicles' figures (`sim.constants`, the Lady's Cheetah in `sim.lady_bandit_guard`), its body-frame
-rule and roll per scenario (`sim.frames.axes_scalar`, `sim.roll_of`), its Sun (`sim.sun`).
+vehicles' figures (`sim.constants`, the Lady's Cheetah in `sim.lbg1.env`), its body-frame
+rule and roll per scenario (`sim.frames.axes_scalar`, `sim.roll_of`), its Sun (`sim.sb1.sun`).
 
 Everything here is in KSPDG's right-handed Kerbin-centred inertial frame (rhcbci); `frames.py`
 turns it into kRPC's left-handed frames at the wire.
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from sim import constants as C
 from sim import frames as F
-from sim import sun as S
+from sim.sb1 import sun as S
 
 __all__ = ["PHYSICS_TICK", "Control", "AutoPilot", "Vessel", "World", "SAS_MODES"]
 

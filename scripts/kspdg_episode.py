@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import sim
     from agent.build import build_operator, default_model
-    from agent.compare.environment import commit
+    from agent.environment import commit
     from agent.kspdg import LLMOperatorAgent
     from agent.loop import run_episode
 

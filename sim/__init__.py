@@ -6,9 +6,9 @@
 >>> obs, reward, terminated, truncated, info = env.step([1.0, 0.0, 0.0, 1.0])
 
 ``sim.make_vec(name, num_envs=N)`` gives a Gymnasium ``VectorEnv`` of N lockstep episodes. The games:
-pursuit-evasion ``pe1_e{1..4}_i{1..4}`` (``sim.pursuit_evasion``), lady-bandit-guard
-``lbg1_lg{0,1,2}_i{1,2}`` (``sim.lady_bandit_guard``) and sun-blocking ``sb1_e1_i{1..5}``
-(``sim.sun_blocking``); every one is registered with Gymnasium as ``kspdg-sim/<NAME>-v0``
+pursuit-evasion ``pe1_e{1..4}_i{1..4}`` (``sim.pe1``), lady-bandit-guard
+``lbg1_lg{0,1,2}_i{1,2}`` (``sim.lbg1``) and sun-blocking ``sb1_e1_i{1..5}``
+(``sim.sb1``), one package each, named in ``sim.games.GAMES``; every one is registered with Gymnasium as ``kspdg-sim/<NAME>-v0``
 (``kspdg-sim/PE1_E3_I3-v0``, ``kspdg-sim/LBG1_LG1_I2-v0``, ``kspdg-sim/SB1_E1_I5-v0``).
 """
 
@@ -19,10 +19,8 @@ from typing import Any
 import gymnasium
 
 # submodules as attributes (``sim.frames.body_axes``...); nothing here compiles until first use
-from sim import attitude, constants, evaders, frames, games, kepler, observation, predict, scenarios, sun  # noqa: F401
+from sim import attitude, constants, frames, games, integrator, kepler, observation, predict, scenarios  # noqa: F401
 from sim.scenarios import SCENARIOS, Scenario, gym_id, lookup
-from sim.pursuit_evasion import PursuitEvasionEnv
-from sim.vector import PursuitEvasionVectorEnv
 
 #: Bumped whenever the simulator's physics or metrics change, so results can say which made them.
 #: 2: the body frame rolled as measured in KSP, KSPDG's sampled closest approach (issue 8).
@@ -30,14 +28,13 @@ SIMULATOR_REVISION = 2
 
 __all__ = [
     "make", "make_vec", "SIMULATOR_REVISION", "SCENARIOS", "ALL_SCENARIOS", "Scenario", "GYM_IDS", "ALL_GYM_IDS",
-    "game_of", "roll_of", "attitude", "constants", "evaders", "frames", "games", "kepler", "lady_bandit_guard", "observation",
-    "predict", "scenarios", "sun", "sun_blocking",
+    "game_of", "roll_of", "attitude", "constants", "frames", "games", "integrator", "kepler", "observation",
+    "predict", "scenarios", "pe1", "lbg1", "sb1",
 ]
 
-from sim import lady_bandit_guard, sun_blocking  # noqa: E402 (the other games; they build on pe1's modules)
-
-#: every scenario name of every game (pe1's 16, lbg1's 6, sb1's 5)
-ALL_SCENARIOS: tuple[str, ...] = (*SCENARIOS, *lady_bandit_guard.SCENARIOS, *sun_blocking.SCENARIOS)
+#: every scenario name of every game in ``sim.games.GAMES`` (pe1's 16, lbg1's 6, sb1's 5); loading
+#: them makes ``sim.pe1``, ``sim.lbg1`` and ``sim.sb1`` attributes
+ALL_SCENARIOS: tuple[str, ...] = games.scenarios()
 
 
 def game_of(name: str) -> str:
@@ -47,30 +44,22 @@ def game_of(name: str) -> str:
 
 def roll_of(name: str) -> float:
     """The default body-frame roll [deg] of any game's scenario (what ``roll_deg=None`` flies)."""
-    group = games.group_of(name)
-    if group == "pe1":
-        return lookup(name).roll_deg
-    if group == "sb1":
-        return sun_blocking.lookup(name).roll_deg
-    return frames.DEFAULT_ROLL_DEG  # lbg1: unmeasured, pe1 I3's measurement (sim.lady_bandit_guard)
+    return games.roll_of(name)
 
 
 def make(name: str, **options: Any) -> gymnasium.Env:
-    """The pe1 environment ``name`` (``pe1_e{1..4}_i{1..4}``) with KSPDG's defaults for ``options``.
+    """The environment ``name`` (``pe1_e{1..4}_i{1..4}``, ``lbg1_*``, ``sb1_*``) with KSPDG's defaults for ``options``.
 
     Options: ``capture_dist`` (5.0 m, None disables), ``episode_timeout`` (240 s), ``evade_dist``
     (200 m), ``control_range`` (2,200 m), ``evader_throttle`` (None: E3 1.0, E4 0.2),
     ``pursuer_propellant`` / ``evader_propellant`` (1,200 units), ``epoch_offset`` (0 s),
     ``roll_deg`` (None: the scenario's body-frame roll, ``sim.scenarios.ROLL_DEG``; measured 37.0
     deg in I3, modelled elsewhere). Unknown names raise ValueError listing the valid ones.
-    ``lbg1_*`` and ``sb1_*`` names build the other games (options in ``sim.lady_bandit_guard`` and
-    ``sim.sun_blocking``).
+    ``lbg1_*`` and ``sb1_*`` names build the other games (options in ``sim.lbg1.env`` and
+    ``sim.sb1.env``); the game is the one ``sim.games`` registers for the name's prefix.
     """
-    if games.group_of(name) != "pe1":
-        module = games.module_of(name)
-        return getattr(module, games.GROUPS[games.group_of(name)][1])(module.lookup(name), **options)
-
-    return PursuitEvasionEnv(lookup(name), **options)
+    game = games.module_of(name)
+    return game.Env(game.lookup(name), **options)
 
 
 def make_vec(name: str, num_envs: int, **options: Any) -> gymnasium.vector.VectorEnv:
@@ -78,28 +67,12 @@ def make_vec(name: str, num_envs: int, **options: Any) -> gymnasium.vector.Vecto
 
     Takes the options of :func:`make` plus ``autoreset_mode`` ("next_step" or "disabled").
     """
-    if games.group_of(name) != "pe1":
-        module = games.module_of(name)
-        return getattr(module, games.GROUPS[games.group_of(name)][2])(module.lookup(name), num_envs, **options)
-
-    return PursuitEvasionVectorEnv(lookup(name), num_envs, **options)
+    game = games.module_of(name)
+    return game.VectorEnv(game.lookup(name), num_envs, **options)
 
 
 GYM_IDS: tuple[str, ...] = tuple(gym_id(n) for n in SCENARIOS)  # pe1's
 ALL_GYM_IDS: tuple[str, ...] = tuple(gym_id(n) for n in ALL_SCENARIOS)
 
-
-def _register() -> None:
-    for name in ALL_SCENARIOS:
-        gid = gym_id(name)
-        if gid in gymnasium.registry:
-            continue
-        if games.group_of(name) == "pe1":
-            entry, vector = "sim.pursuit_evasion:PursuitEvasionEnv", "sim.vector:PursuitEvasionVectorEnv"
-        else:
-            module, single, batched = games.GROUPS[games.group_of(name)]
-            entry, vector = f"{module}:{single}", f"{module}:{batched}"
-        gymnasium.register(id=gid, entry_point=entry, vector_entry_point=vector, kwargs={"scenario": name})
-
-
-_register()
+for _game in games.GAMES:
+    games.register_gym(_game)

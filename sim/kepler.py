@@ -29,7 +29,7 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------------
-# Scalar core (compiled with numba; also called from sim.dynamics and sim.predict)
+# Scalar core (compiled with numba; also called from sim.pe1.kernel and sim.predict)
 # --------------------------------------------------------------------------------------------
 
 

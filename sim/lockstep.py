@@ -1,7 +1,7 @@
 """The game-independent half of a batched KSPDG environment: N state rows stepped in lockstep.
 
 A game subclasses :class:`LockstepVectorEnv` and supplies its compiled kernel and its outputs;
-this class does the rest the way pe1's ``sim.vector`` does it: seeding as ``SyncVectorEnv``
+this class does the rest, for every game (pe1's ``sim.pe1.vector``, sb1's on it, lbg1's): seeding as ``SyncVectorEnv``
 (``reset(seed=s)`` seeds row i with ``s + i``), ``reset_mask``, Gymnasium's two autoreset modes
 ("next_step" resets a finished row on the following ``step`` and ignores its action; "disabled"
 freezes finished rows until they are reset), KSPDG's action forms batched, and the kernel spread
@@ -28,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 from numpy.typing import NDArray
 
-from sim.pursuit_evasion import parse_actions
+from sim.pe1.env import parse_actions
 
 __all__ = ["LockstepVectorEnv", "PARALLEL_MIN_ENVS", "batched_infos"]
 

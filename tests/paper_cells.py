@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agent.compare.cells import cells_of, name
-from agent.compare.report import aggregate
-from agent.compare.store import ResultStore
+from comparison.reading.cells import cells_of, name
+from comparison.reading.report import aggregate
+from comparison.running.store import ResultStore
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from agent.build import BASE_MODEL, DEFAULT_MODEL, build_operator, default_mode, default_strategy
-from agent.compare.cells import overall
-from agent.compare.stats import compare
+from comparison.reading.cells import overall
+from comparison.reading.stats import compare
 from tests.paper_cells import paper_cells, screened
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +56,7 @@ def test_the_default_mode_is_keyed_by_strategy_not_by_how_it_is_spelled():
 
 
 def _by_scenario(cell: dict[str, dict]) -> dict[str, list[float]]:
-    """{scenario: closest approaches}, as the report's tests (agent.compare.findings) take them."""
+    """{scenario: closest approaches}, as the report's tests (comparison.reading.findings) take them."""
     return {sc: row["values"] for sc, row in cell.items()}
 
 

@@ -11,13 +11,13 @@ import pytest
 import sim
 from agent import games, run_episode
 from agent.build import build_operator
-from agent.compare.report import write_report
-from agent.compare.runner import run_study
-from agent.compare.study import StudyError, build
+from comparison.reading.report import write_report
+from comparison.running.runner import run_study
+from comparison.running.study import StudyError, build
 from agent.fewshot import FewShotConfigError, load_responses
 from agent.games import lbg1, sb1
 from agent.strategies import StrategyError, parse
-from sim.sun import sun_direction
+from sim.sb1.sun import sun_direction
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(Path(sys.executable).with_name("agent"))

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from agent.compare.report import write_report
-from agent.compare.runner import run_study
-from agent.compare.store import ResultStore
-from agent.compare.study import StudyError, build, load
+from comparison.reading.report import write_report
+from comparison.running.runner import run_study
+from comparison.running.store import ResultStore
+from comparison.running.study import StudyError, build, load
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(Path(sys.executable).with_name("agent"))
@@ -198,7 +198,7 @@ def test_a_calibrated_study_calibrates_once_and_reruns_to_the_last_digit(tmp_pat
 
 
 def test_report_columns_say_which_closest_approach_they_show_and_old_records_stay_honest(tmp_path):
-    from agent.compare.report import aggregate, metric_label
+    from comparison.reading.report import aggregate, metric_label
 
     study = build({"name": "metric", "baselines": ["naive"], "scenarios": ["pe1_e1_i3"], "seeds": 1,
                    "profile": "exact", "profiles": {"exact": {"latency": "none"}}, "run": {"action_duration": 5.0}},
@@ -256,7 +256,7 @@ def test_models_flag_keeps_what_the_study_file_says_about_each_chosen_model(tmp_
     untuned prompt (compact+fewshot, 3x its decision time) because --models dropped its table."""
     import argparse
 
-    from agent.compare.cli import _study
+    from comparison.cli import _study
 
     study_file = tmp_path / "s.toml"
     study_file.write_text('models = [{ name = "smollm2-135m-q4_0-mpc-discrete", strategies = ["tuned+discrete"] },\n'
@@ -273,7 +273,7 @@ def test_models_flag_keeps_what_the_study_file_says_about_each_chosen_model(tmp_
 
 def test_records_name_the_commit_and_only_a_change_of_code_marks_it_dirty(tmp_path):
     """A study appends to results/ as it goes; that must not mark its later records "+dirty"."""
-    from agent.compare.environment import commit
+    from agent.environment import commit
 
     def git(*args: str) -> None:
         subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,

@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
-from agent.compare.report import aggregate
-from agent.compare.runner import run_study
-from agent.compare.store import ResultStore
-from agent.compare.study import StudyError, build, load
+from comparison.reading.report import aggregate
+from comparison.running.runner import run_study
+from comparison.running.store import ResultStore
+from comparison.running.study import StudyError, build, load
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(Path(sys.executable).with_name("agent"))
@@ -94,7 +94,7 @@ def test_a_changed_study_refuses_to_resume_naming_what_changed_and_force_flies_i
 
 def test_the_committed_studies_resume_against_their_committed_records():
     """The key did not change: a committed study finds its records, and nothing it finished is refused."""
-    from agent.compare.runner import is_done, resume_plan
+    from comparison.running.runner import is_done, resume_plan
 
     names = sorted({p.stem for p in (ROOT / "studies").glob("*.toml")} & {p.name for p in (ROOT / "results").iterdir()})
     assert {"paper", "finetune", "baselines", "lbg1", "sb1"} <= set(names)
@@ -232,7 +232,7 @@ def test_a_results_file_cut_mid_line_is_repaired_on_resume_and_that_episode_flie
 
 APPEND_UNDER_A_SIZE_LIMIT = """
 import json, resource, signal, sys
-from agent.compare.store import ResultStore
+from comparison.running.store import ResultStore
 store = ResultStore(sys.argv[1])
 store.append({"key": "a", "status": "ok"})
 size = len(open(sys.argv[1], "rb").read())
@@ -271,7 +271,7 @@ def test_a_results_folder_in_the_repository_is_written_only_from_a_clean_tree(tm
     """On a copy of this code in a git repository of its own (this checkout stays as it is)."""
     import shutil
 
-    from agent.compare.environment import dirty_tree_error
+    from agent.environment import dirty_tree_error
 
     repo = tmp_path / "repo"
     for folder in ("agent", "sim", "backends", "grammars", "training", "kspserver"):
@@ -303,11 +303,11 @@ def test_a_results_folder_in_the_repository_is_written_only_from_a_clean_tree(tm
         f.write("{}\n")
     assert dirty_tree_error(repo / "results/naive", repo) is None
 
-    with open(repo / "agent/compare/report.py", "a") as f:
+    with open(repo / "comparison/reading/report.py", "a") as f:
         f.write("# an uncommitted change\n")
     refused = compare("results/dirty")
     assert refused.returncode == 2 and refused.stderr.count("\n") == 1 and refused.stderr.startswith(
-        "error: results/dirty is inside the repository and its code has uncommitted changes (agent/compare/report.py)")
+        "error: results/dirty is inside the repository and its code has uncommitted changes (comparison/reading/report.py)")
     assert "--allow-dirty" in refused.stderr and not (repo / "results/dirty/results.jsonl").exists()
     assert compare("results/dirty", "--allow-dirty").returncode == 0  # scratch work, said so in its records
     (rec,) = ResultStore(repo / "results/dirty/results.jsonl").records().values()

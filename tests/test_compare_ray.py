@@ -19,14 +19,14 @@ from pathlib import Path
 import psutil
 import pytest
 
-from agent.compare.diff import differences
-from agent.compare.report import write_report
-from agent.compare.runner import run_study
-from agent.compare.store import ResultStore
-from agent.compare.study import Profile, StudyError, build
+from comparison.reading.diff import differences
+from comparison.reading.report import write_report
+from comparison.running.runner import run_study
+from comparison.running.store import ResultStore
+from comparison.running.study import Profile, StudyError, build
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed (make setup installs it)")
-from agent.compare.ray_executor import RayExecutor  # noqa: E402 - needs ray
+from comparison.running.ray_executor import RayExecutor  # noqa: E402 - needs ray
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(Path(sys.executable).with_name("agent"))
@@ -221,7 +221,7 @@ def test_an_address_where_no_cluster_answers_is_one_line_at_once(tmp_path):
 
 BOUND = """
 import json, psutil, socket, time
-from agent.compare.ray_executor import RayExecutor
+from comparison.running.ray_executor import RayExecutor
 probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 try:  # the address this machine would show the network (how Ray picks a node's address)
     probe.connect(("8.8.8.8", 80))
@@ -281,7 +281,7 @@ def test_what_a_ray_task_is_handed_carries_no_credential_of_any_shape(cluster, m
     """A task's arguments sit in the cluster's object store, its logs and dashboards: `start` hands Ray
     the batch with every credential shape redacted (a registered key's value, a bearer header, an
     `sk-` key, URL credentials and query keys), the rest of the batch as it was."""
-    import agent.compare.ray_executor as rx
+    import comparison.running.ray_executor as rx
     import backends.secrets as sec
 
     handed = []

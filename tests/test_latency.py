@@ -8,7 +8,7 @@ import pytest
 
 import sim
 from agent import LLMOperator, run_episode
-from agent.compare.calibration import file_name, load_for
+from comparison.running.calibration import file_name, load_for
 from agent.latency import FEATURES, features, fit, load
 from agent.loop import check_latency, parse_latency
 from agent.transcript import read
@@ -152,13 +152,13 @@ def test_a_tuned_models_calibration_flies_its_own_short_prompt_first():
     """Fitted only on the untuned prompts, the tuned SmolLM2's cost model overcharged its own
     decisions by 32% in the finetune study; its calibration now starts with its own prompt."""
     import backends
-    from agent.compare.calibration import WORKLOADS, Leg, _own_strategy, calibrate, legs_for
+    from agent.calibration import WORKLOADS, Leg, own_strategy, calibrate, legs_for
 
     assert legs_for("quick") == WORKLOADS["quick"]
     assert legs_for("quick", "tuned+discrete") == (Leg("tuned+discrete", "constrained", "pe1_e1_i3", 30.0),
                                                    *WORKLOADS["quick"])
-    assert _own_strategy("smollm2-135m-q4_0-mpc-discrete") == "tuned+discrete"
-    assert _own_strategy("smollm2-135m") is None and _own_strategy("/some/file.gguf") is None
+    assert own_strategy("smollm2-135m-q4_0-mpc-discrete") == "tuned+discrete"
+    assert own_strategy("smollm2-135m") is None and own_strategy("/some/file.gguf") is None
     engine = backends.load("smollm2-135m-q4_0-mpc-discrete", threads=1)
     try:
         cm = calibrate(engine, model="smollm2-135m-q4_0-mpc-discrete", workload="quick", own_strategy="tuned+discrete",

@@ -8,18 +8,22 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("sim", "grammars", "backends", "agent", "training", "kspserver")
+PACKAGES = ("sim", "grammars", "backends", "agent", "comparison", "training", "kspserver")
 # what each package may import of ours (besides itself): the layering, bottom up
 ALLOWED = {"sim": set(), "grammars": set(), "backends": {"grammars"}, "agent": {"sim", "grammars", "backends"},
+           "comparison": {"sim", "grammars", "backends", "agent"},  # the study system: `agent compare`, by entry point
            "training": {"sim", "grammars", "backends", "agent"},
            "kspserver": {"sim"}}  # a kRPC server over the simulator; only the `agent serve` entry point loads it
 
 
 # module -> the module-level table in it whose strings name modules it loads by name (importlib):
 # each string ("pkg.mod" or "pkg.mod:Class") is an import of that module from the registry's module
-REGISTRIES = {"agent.games": "REGISTRY", "sim.games": "GROUPS", "backends": "BACKENDS"}
+REGISTRIES = {"agent.games": "REGISTRY", "sim.games": "GAMES", "backends": "BACKENDS"}
 # modules that load a module named at run time by the user (not ours): the worker's `prepare` hook
-LOADS_USERS_CODE = {"agent.compare.worker"}
+LOADS_USERS_CODE = {"comparison.running.worker"}
+# inside a package: rooms that may not import another (running writes results, reading reads them,
+# the command uses both)
+SUBLAYERS = {"comparison.running": {"comparison.reading", "comparison.cli"}, "comparison.reading": {"comparison.cli"}}
 
 
 def _modules() -> dict[str, Path]:
@@ -121,6 +125,19 @@ def test_no_package_imports_one_above_it():
     bad = [(m, t) for m, ts in graph.items() for t in ts
            if t.split(".")[0] != m.split(".")[0] and t.split(".")[0] not in ALLOWED[m.split(".")[0]]]
     assert bad == []
+
+
+def test_no_room_inside_a_package_imports_one_above_it():
+    graph, _ = _full_graph()
+    bad = [(m, t) for m, ts in graph.items() for t in ts for room, above in SUBLAYERS.items()
+           if (m == room or m.startswith(room + ".")) and any(t == a or t.startswith(a + ".") for a in above)]
+    assert bad == []
+
+
+def test_no_top_level_package_holds_over_a_third_of_the_code():
+    lines = {pkg: sum(len(p.read_text().splitlines()) for p in (ROOT / pkg).rglob("*.py")) for pkg in PACKAGES}
+    total = sum(lines.values())
+    assert {pkg: n for pkg, n in lines.items() if n > total / 3} == {}, lines
 
 
 def test_no_import_cycles_between_modules():

@@ -382,7 +382,7 @@ def test_a_study_worker_flying_the_drivers_copy_of_models_toml_still_finds_the_a
     """models.toml edited while a study runs: workers fly the driver's text from a copy in the
     cache, whose folder holds no adapters/; the tuned entries' adapters must still resolve (a
     study lost 90 episodes to "adapter ... is missing" this way)."""
-    from agent.compare.worker import use_registry
+    from comparison.running.worker import use_registry
 
     toml, _, _ = env
     adapter = toml.parent / "adapters" / "tiny.gguf"

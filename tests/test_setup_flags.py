@@ -74,7 +74,7 @@ def test_this_machine_is_never_asked_for_an_extension_it_lacks() -> None:
 def test_a_study_worker_killed_by_sigill_says_how_to_mend_it() -> None:
     import signal
 
-    from agent.compare.executor import exit_reason
+    from comparison.running.executor import exit_reason
 
     assert "compiled for another CPU" in exit_reason(-signal.SIGILL)
     assert "./scripts/setup.sh" in exit_reason(-signal.SIGILL)

@@ -60,7 +60,7 @@ def run(env, policy, *, seed=0, options=None):
             return np.array(obs), infos, rewards, term, trunc
 
 
-# ---- reference integrator, written independently of sim.dynamics and sim.frames ----------------
+# ---- reference integrator, written independently of sim.pe1.kernel and sim.frames ----------------
 
 
 def _axes(rp, vp, re, roll_deg=37.0):

@@ -8,8 +8,8 @@ import pytest
 
 import sim
 from sim import constants as C
-from sim import lbg1_kernel as K
-from sim.lady_bandit_guard import OBS
+from sim.lbg1 import kernel as K
+from sim.lbg1.env import OBS
 
 ACCEL_FULL = C.THRUST_FORWARD / C.WET_MASS  # 1.197 m/s^2
 
@@ -315,7 +315,7 @@ def test_a_plug_in_guard_that_returns_nonsense_is_named():
 def test_every_lbg1_gymnasium_id_makes_its_scenario(gid):
     env = gymnasium.make(gid)
     o, info = env.reset(seed=1)
-    assert o.shape == (21,) and set(info) == set(sim.lady_bandit_guard.INFO_KEYS)
+    assert o.shape == (21,) and set(info) == set(sim.lbg1.env.INFO_KEYS)
     o2, *_ = env.step({"burn_vec": np.array([1.0, 0.0, 0.0, 1.0]), "ref_frame": 0, "vec_type": 0})
     assert o2[0] == pytest.approx(o[0] + 1.0) and env.unwrapped.scenario.gym_id == gid
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import sim
-from sim.sun import sun_direction, sun_position
+from sim.sb1.sun import sun_direction, sun_position
 
 
 def coast(env, dt, seed=0):
@@ -148,7 +148,7 @@ def test_each_sb1_case_flies_its_roll_i1_to_i4_pe1s_and_i5_modelled():
 
     for i in range(1, 5):
         assert sim.make(f"sb1_e1_i{i}").unwrapped.roll_deg == ROLL_DEG[i] == sim.roll_of(f"sb1_e1_i{i}")
-    sc = sim.sun_blocking.lookup("sb1_e1_i5")
+    sc = sim.sb1.env.lookup("sb1_e1_i5")
     assert sim.make("sb1_e1_i5").unwrapped.roll_deg == pytest.approx(modelled_roll_for(sc.pursuer, sc.evader), abs=0.05)
     assert sim.make("sb1_e1_i5", roll_deg=5.0).unwrapped.roll_deg == 5.0
     env = sim.make("sb1_e1_i3", roll_deg=-40.0)

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from agent.compare.cells import avg_ci, fmt
-from agent.compare.findings import diff_text
-from agent.compare.stats import compare, detectable_difference, mean_interval, seeds_needed, wilson_interval
+from comparison.reading.cells import avg_ci, fmt
+from comparison.reading.findings import diff_text
+from comparison.reading.stats import compare, detectable_difference, mean_interval, seeds_needed, wilson_interval
 
 
 @pytest.mark.parametrize("n,low,high", [(10, 0.87, 0.95), (40, 0.91, 0.98)])

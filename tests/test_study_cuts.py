@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agent.compare.cells import overall
-from agent.compare.study import load
+from comparison.reading.cells import overall
+from comparison.running.study import load
 from tests.paper_cells import paper_cells, screened
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -33,7 +33,6 @@ REGISTRY: dict[str, str] = {
     "sb1": "agent.games.sb1",
 }
 GAMES = REGISTRY  # the names (iterating, `in`), kept under the old name
-_OBS_LEN = {15: "pe1", 21: "lbg1", 18: "sb1"}  # KSPDG's observation lengths differ per group
 
 
 def get(name: str | Game | None = None) -> Game:
@@ -53,7 +52,8 @@ def for_scenario(scenario: str | None) -> Game:
 
 def for_observation(observation: Any) -> Game:
     """The game an observation comes from, by its length (15 pe1, 21 lbg1, 18 sb1)."""
-    return get(_OBS_LEN.get(len(observation), "pe1"))
+    by_length = {sim.games.obs_length(g): g for g in REGISTRY if g in sim.games.GAMES}
+    return get(by_length.get(len(observation), "pe1"))
 
 
 def check_strategy(strategy: Any, game: str | Game | None) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.compare.store import ResultStore
+from comparison.running.store import ResultStore
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]

@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
-from agent.compare.report import write_report
-from agent.compare.runner import run_study
-from agent.compare.study import build
+from comparison.reading.report import write_report
+from comparison.running.runner import run_study
+from comparison.running.study import build
 from backends.registry import get_entry, model_path, models_toml_path
 
 pytestmark = pytest.mark.slow

@@ -9,8 +9,8 @@ from typing import Any
 import pytest
 
 import backends
-from agent.compare.study import Job, Profile
-from agent.compare.worker import run_batch
+from comparison.running.study import Job, Profile
+from comparison.running.worker import run_batch
 from backends.base import Backend, Decision
 from grammars import ActionFormat
 from grammars.actions import ThrottleAction

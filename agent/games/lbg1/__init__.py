@@ -23,7 +23,7 @@ from agent.games.base import POLICIES, Approach, Game, metric, tight, unit, vec
 from agent.games.pe1.lambert import LambertPolicy
 from agent.games.pe1.policies import NaivePolicy, PredictivePolicy
 from sim import predict
-from sim.lady_bandit_guard import OBS
+from sim.lbg1.env import OBS
 
 STYLES = ("raw", "verbose", "compact")
 

@@ -29,7 +29,7 @@ from agent.games.pe1.lambert import LambertPolicy
 from agent.games.pe1.policies import PredictivePolicy
 from sim import constants as C
 from sim import predict
-from sim.sun_blocking import REWARD_DECAY_COEF, SUN, TARGET_VIEWING_DISTANCE
+from sim.sb1.env import REWARD_DECAY_COEF, SUN, TARGET_VIEWING_DISTANCE
 
 STYLES = ("raw", "verbose", "compact")
 HOLD_TIME = 10.0  # [s] the hold throttle closes the offset to the blocking point over about this long

@@ -6,14 +6,14 @@ The pe1 pursuit-evasion world with another goal. The agent flies the **pursuer**
 and tries to sit between the Sun and the **evader**, 100 m from it, so that the evader looks into
 the blocker instead of the Sun. As in KSPDG (``SunBlockingGroup1Env`` subclasses
 ``PursuitEvadeGroup1Env``), this environment subclasses the pe1 one: the same two RCS vessels, the
-same action forms, the same compiled physics (``sim.dynamics``), with KSPDG's only sb1 evader, E1
+same action forms, the same compiled physics (``sim.pe1.kernel``), with KSPDG's only sb1 evader, E1
 (passive), and no capture.
 
 ## Observation Space
 
 ``Box(18,)`` float64: the 15 pe1 numbers (mission time, pursuer mass [kg] and monopropellant
 [units], pursuer and evader position [m] and velocity [m/s], rhcbci), then ``[15:18]`` the unit
-vector from Kerbin's centre to the Sun (``sim.sun``; KSPDG's docstring calls it the pursuer's
+vector from Kerbin's centre to the Sun (``sim.sb1.sun``; KSPDG's docstring calls it the pursuer's
 sun-pointing vector, its code reads the Sun's position in Kerbin's frame: the two differ by at
 most 5.5e-5 rad).
 
@@ -63,13 +63,13 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 from numpy.typing import NDArray
 
-from sim import dynamics as D
+from sim.pe1 import kernel as D
 from sim._jit import njit
 from sim.attitude import modelled_roll_for
-from sim.pursuit_evasion import PursuitEvasionEnv, ScenarioConfig, _state6
+from sim.pe1.env import PursuitEvasionEnv, ScenarioConfig, _state6
 from sim.scenarios import normalise, INITIAL_ORBITS, ROLL_DEG, Elements, Scenario, gym_id
-from sim.sun import sun_scalar
-from sim.vector import PursuitEvasionVectorEnv
+from sim.sb1.sun import sun_scalar
+from sim.pe1.vector import PursuitEvasionVectorEnv
 
 __all__ = ["SunBlockingEnv", "SunBlockingVectorEnv", "SunBlockingScenario", "SCENARIOS", "lookup",
            "INFO_KEYS", "OPTIONS", "TARGET_VIEWING_DISTANCE", "REWARD_DECAY_COEF"]

@@ -1,21 +1,32 @@
-"""`agent compare`: run a study (resuming what is done) and write its report, or only the report."""
+"""`agent compare`: run a study (resuming what is done) and write its report, or only the report.
+
+Plugged into the `agent` command by entry point (`llm_spacecraft_operator.commands`: `compare`), as
+`training`'s subcommands are: `add_parser` adds it, `USER_ERRORS` are the one-line errors it raises.
+"""
 from __future__ import annotations
 
 import argparse
 from typing import Any
-from agent.compare import calibration
-from agent.compare.cells import ranked_cells
-from agent.compare.environment import dirty_tree_error
-from agent.compare.executor import LocalExecutor
-from agent.compare.executor import max_workers
-from agent.compare.limits import usable_cores
-from agent.compare.ray_executor import RayExecutor
-from agent.compare.report import aggregate
-from agent.compare.report import write_report
-from agent.compare.runner import errors
-from agent.compare.runner import run_study
-from agent.compare.store import ResultStore
-from agent.compare.study import StudyError, build, read
+
+from agent.environment import dirty_tree_error
+from comparison.reading.cells import ranked_cells
+from comparison.reading.report import aggregate, write_report
+from comparison.running import calibration
+from comparison.running.executor import LocalExecutor, max_workers
+from comparison.running.limits import usable_cores
+from comparison.running.ray_executor import RayExecutor
+from comparison.running.runner import errors, run_study
+from comparison.running.store import ResultStore
+from comparison.running.study import StudyError, build, read
+
+USER_ERRORS = (StudyError,)
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Add `compare` to `agent`; it sets `func(args) -> int`."""
+    p = subparsers.add_parser("compare", help="run a study (models x strategies x scenarios x seeds) and report")
+    add_arguments(p)
+    p.set_defaults(func=run)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -21,9 +21,9 @@ import sys
 from collections.abc import Iterator
 from typing import Any
 
-from agent.compare.executor import Event, Executor, LocalExecutor
-from agent.compare.study import Profile, StudyError
-from agent.compare.limits import usable_cores
+from comparison.running.executor import Event, Executor, LocalExecutor
+from comparison.running.study import Profile, StudyError
+from comparison.running.limits import usable_cores
 from agent.transcript import plain
 from backends.secrets import secrets
 

@@ -1,6 +1,6 @@
 """The compiled core of the lady-bandit-guard game: three vessels in one float64 state row.
 
-Built from ``sim.dynamics``' pieces: its Dormand-Prince 5(4) tableau and step-size rule, its
+Built from ``sim.pe1.kernel``' pieces: its Dormand-Prince 5(4) tableau and step-size rule, its
 workspace layout and its quintic-Hermite interpolant with the minimum and threshold-crossing
 finders, and ``sim.kepler``'s exact coasts. What is new is the 18-dimensional state (Bandit, Lady,
 Guard), the Guard's three-phase pursuit and the Lady's single evasive burn.
@@ -42,11 +42,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim._jit import njit
-from sim.dynamics import (
+from sim.integrator import (
     A21, A31, A32, A41, A42, A43, A51, A52, A53, A54, A61, A62, A63, A64, A65,
     B1, B3, B4, B5, B6, C2, C3, C4, C5, E1_, E3_, E4_, E5_, E6_, E7_,
     W_C, W_R, W_X, W_Y0, W_Y1, W_YE, W_YT,
-    _crossing, _dist2, _hermite, _minimum, new_workspace,
+    crossing, dist2, hermite, minimum, new_workspace,
 )
 from sim.frames import axes_scalar, ntw_scalar
 from sim.kepler import kepler_scalar
@@ -418,7 +418,7 @@ def _watch_tick(WS: NDArray, t: float, h: float, before: float, t0: float, perio
         s = t0 + k * period - t
         if s > h + TICK_EPS * period or s >= before:
             return -1.0
-        if _dist2(WS, s) < level:
+        if dist2(WS, s) < level:
             return s
         k += 1
 
@@ -513,10 +513,10 @@ def _arc(S: NDArray, P: NDArray, WS: NDArray, t_stop: float, scan_guard: bool, w
         tev = h + 1.0
         # Lady-Bandit: minimum, capture, LG2 watch
         d0, d1, s0, s1 = _pair(WS, 0, 6)
-        _hermite(WS, h)
-        tml, dml = _minimum(WS, h, d0, d1, s0, s1)
+        hermite(WS, h)
+        tml, dml = minimum(WS, h, d0, d1, s0, s1)
         if wl > 0.0:
-            tc = _crossing(WS, h, d0, d1, tml, dml, wl, True)
+            tc = crossing(WS, h, d0, d1, tml, dml, wl, True)
             if tc >= 0.0:
                 ev, tev = EV_LADY, tc
         if watch and dml < we:
@@ -525,10 +525,10 @@ def _arc(S: NDArray, P: NDArray, WS: NDArray, t_stop: float, scan_guard: bool, w
                 ev, tev = EV_WATCH, s
         # Bandit-Guard: minimum, capture, the Guard's ticks, LG2 watch
         d0, d1, s0, s1 = _pair(WS, 12, 0)
-        _hermite(WS, h)
-        tmg, dmg = _minimum(WS, h, d0, d1, s0, s1)
+        hermite(WS, h)
+        tmg, dmg = minimum(WS, h, d0, d1, s0, s1)
         if wb > 0.0:
-            tc = _crossing(WS, h, d0, d1, tmg, dmg, wb, True)
+            tc = crossing(WS, h, d0, d1, tmg, dmg, wb, True)
             if tc >= 0.0 and tc < tev:
                 ev, tev = EV_BANDIT, tc
         if watch and dmg < we:

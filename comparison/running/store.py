@@ -1,6 +1,6 @@
 """The study's results file: one JSON line per finished episode, appended the moment it ends.
 
-An append is whole or nothing: the line goes out in one write to a file opened for appending,
+An append is whole or nothing (`agent.transcript.append_line`, which `agent run` writes its results with too): the line goes out in one write to a file opened for appending,
 and a write that fails part way (a full disk, a file-size limit) is cut back to where the line
 began, so the file never holds half a record that the next append would glue onto. A kill in the
 middle of a write can still leave a cut-off tail; `repair` (run by the writer before its first
@@ -15,44 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from agent.transcript import to_json_line
-
-
-class AppendError(OSError):
-    """A record that could not be written; the file is as it was before the attempt."""
-
-
-def repair(path: str | Path) -> bool:
-    """Drop a partial last line left by a killed writer; True when there was one."""
-    p = Path(path)
-    if not p.exists() or p.stat().st_size == 0:
-        return False
-    with open(p, "r+b") as f:
-        data = f.read()
-        if data.endswith(b"\n"):
-            return False
-        f.truncate(data.rfind(b"\n") + 1)
-    return True
-
-
-def append_line(path: str | Path, line: str) -> None:
-    """Append `line` (ending in a newline) whole, or leave the file as it was and raise AppendError."""
-    data = line.encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        start = os.fstat(fd).st_size
-        try:
-            written = os.write(fd, data)
-            while written < len(data):  # a short write: the rest, or the error that stopped it
-                written += os.write(fd, data[written:])
-        except OSError as exc:
-            try:
-                os.ftruncate(fd, start)
-            except OSError:
-                pass  # cannot even cut it back: `repair` drops the tail on the next run
-            raise AppendError(exc.errno, f"cannot append to {path} ({exc.strerror}); the line was not written") from None
-    finally:
-        os.close(fd)
+from agent.transcript import AppendError, append_line, repair, to_json_line  # noqa: F401 (re-exported)
 
 
 class ResultStore:

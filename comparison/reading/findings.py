@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from agent.compare.cells import (Cell, Tables, avg_ci, best_cells, cells_of, fmt, label, name, overall,
+from comparison.reading.cells import (Cell, Tables, avg_ci, best_cells, cells_of, fmt, label, name, overall,
                                  ranked_cells, several_modes, several_profiles)
-from agent.compare.stats import compare
-from agent.compare.stats import detectable_difference, seeds_needed
-from agent.compare.stats import mean_interval
+from comparison.reading.stats import compare
+from comparison.reading.stats import detectable_difference, seeds_needed
+from comparison.reading.stats import mean_interval
 from agent.latency import load
 
 

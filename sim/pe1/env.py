@@ -4,7 +4,7 @@
 
 Two identical RCS spacecraft orbit Kerbin. The agent flies the **pursuer** and tries to pass as
 close as possible to the **evader**, which follows one of KSPDG's scripted policies E1..E4 (see
-``sim.evaders``), starting from one of four pairs of orbits I1..I4 (``sim.scenarios``). This is the
+``sim.pe1.evaders``), starting from one of four pairs of orbits I1..I4 (``sim.scenarios``). This is the
 ``pe1`` group of the Kerbal Space Program Differential Games suite (KSPDG, MIT Lincoln Laboratory),
 rebuilt so it runs without the game: headless, faster than real time and batched.
 
@@ -36,7 +36,7 @@ rebuilt so it runs without the game: headless, faster than real time and batched
   and back, so they push the same way whatever it is (up to per-axis clipping).
 * **Integration**: coasting is exact Kepler propagation; burns use an adaptive Dormand-Prince 5(4)
   integrator (1e-6 m / 1e-9 m/s per step), so a 10 s full burn matches a 100x finer reference to far
-  better than 1 cm (see ``sim.dynamics``).
+  better than 1 cm (see ``sim.pe1.kernel``).
 
 ## Action Space
 
@@ -110,8 +110,8 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from sim import constants as C
-from sim import dynamics as D
-from sim.evaders import E2, E3, E4
+from sim.pe1 import kernel as D
+from sim.pe1.evaders import E2, E3, E4
 from sim.kepler import elements_to_state, propagate
 from sim.scenarios import Scenario, lookup
 
@@ -454,7 +454,7 @@ class PursuitEvasionEnv(gym.Env):
 
     @property
     def state(self) -> NDArray[np.float64]:
-        """A copy of the full internal state row (layout in ``sim.dynamics``), for tests and replays."""
+        """A copy of the full internal state row (layout in ``sim.pe1.kernel``), for tests and replays."""
         return self._state.copy()
 
     @property

@@ -1,7 +1,7 @@
 """Runs a study: resumable, parallel where cores allow, every episode saved the moment it ends.
 
 Jobs already in the results file are skipped; the rest are cut into batches that share a model
-and handed to an executor (`agent.compare.executor`: local processes by default). Each record is
+and handed to an executor (`comparison.running.executor`: local processes by default). Each record is
 appended to the results file as it arrives. A batch that dies (a crash, a kill) turns its
 unfinished episodes into `error` rows that say how it died, and the study goes on; a rerun
 retries them.
@@ -29,10 +29,10 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from agent.compare import calibration
-from agent.compare.executor import Executor, LocalExecutor, max_workers
-from agent.compare.store import AppendError, ResultStore
-from agent.compare.study import Job, Study, StudyError
+from comparison.running import calibration
+from comparison.running.executor import Executor, LocalExecutor, max_workers
+from comparison.running.store import AppendError, ResultStore
+from comparison.running.study import Job, Study, StudyError
 from agent.latency import load
 from backends import BackendError
 from backends.registry import models_toml_path
@@ -157,7 +157,7 @@ def settings(job: Job) -> dict[str, Any]:
     profile's values, the server, the model file's and adapter's sha256 (a local models.toml
     entry's), the simulator revision. The code's commit is not here: every commit would orphan
     every record; what a commit changes in results is kept apart by the simulator revision, and
-    `agent.compare.diff` shows what moved between two commits' folders."""
+    `comparison.reading.diff` shows what moved between two commits' folders."""
 
     out: dict[str, Any] = {f"[run] {k}": v for k, v in sorted(job.run.items())}
     out.update({f"[env] {k}": v for k, v in sorted(job.env.items())})

@@ -26,11 +26,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from agent.compare.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
+from comparison.running.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
 from backends.base import is_out_of_memory
 from agent import transcript as tr
 from agent.build import build_operator
-from agent.compare import environment
+from agent import environment
 from agent.latency import CostModel
 from agent.plots import steps_array
 from agent.transcript import plain

@@ -19,10 +19,10 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from typing import Any
 
-from agent.compare.limits import thread_env, usable_cores
-from agent.compare.study import Profile
-from agent.compare.worker import STOPPED_EXIT
-from agent.compare.worker import batch_main
+from comparison.running.limits import thread_env, usable_cores
+from comparison.running.study import Profile
+from comparison.running.worker import STOPPED_EXIT
+from comparison.running.worker import batch_main
 
 # (batch id, record or None, None or why the batch ended abnormally); record None = the batch ended
 Event = tuple[int, "dict[str, Any] | None", "str | None"]

@@ -1,6 +1,6 @@
 """Whether two studies' results are the same episodes: every column of results.csv but the timings.
 
-    python -m agent.compare.diff results/baselines /tmp/ray-baselines [--rtol 1e-6]
+    python -m comparison.reading.diff results/baselines /tmp/ray-baselines [--rtol 1e-6]
 
 Why: an executor (local, Ray), a machine or a code change must not change what a study measured.
 Timings (wall time, decision latency, when it finished), the machine's load and the peak memory of
@@ -55,7 +55,7 @@ def columns(table: dict[str, dict[str, str]]) -> set[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agent.compare.diff", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m comparison.reading.diff", description=__doc__.split("\n\n")[0])
     p.add_argument("a")
     p.add_argument("b")
     p.add_argument("--rtol", type=float, default=0.0, help="relative difference allowed for numbers (default exact)")

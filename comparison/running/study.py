@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 from agent import games
 from agent.build import MODES
-from agent.compare.calibration import WORKLOADS
+from agent.calibration import WORKLOADS
 from agent.games.base import POLICIES
 from agent.loop import MAX_STEP
 from agent.loop import check_latency

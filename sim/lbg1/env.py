@@ -14,8 +14,8 @@ instead (see *Arguments*).
 
 ## Physics
 
-* Gravity, frame, integration: as pe1 (``sim.pursuit_evasion``): Kerbin point mass, rhcbci,
-  Kepler coasts, adaptive Dormand-Prince 5(4) during burns (``sim.lbg1_kernel``).
+* Gravity, frame, integration: as pe1 (``sim.pe1.env``): Kerbin point mass, rhcbci,
+  Kepler coasts, adaptive Dormand-Prince 5(4) during burns (``sim.lbg1.kernel``).
 * **Bandit** and **Guard**: the pe1 RCS vehicle (6,685 kg, Isp 240 s, 8 kN forward/reverse, 4 kN
   lateral). The Bandit holds SAS "target" on the Lady: its nose tracks her and body-frame actions
   are relative to that nose, rolled by ``roll_deg`` about it by ``sim.frames``' rule (the one pe1
@@ -53,7 +53,7 @@ Bandit's orbit; ``vec_type`` 1 = newtons) or a plain ``[t_forward, t_right, t_do
 ``Box(21,)`` float64, KSPDG's ``LadyBanditGuardGroup1Env.get_observation``: ``[0]`` mission time
 [s]; ``[1]`` Bandit mass [kg]; ``[2]`` Bandit monopropellant [units, 1,200 at start]; ``[3:6]``,
 ``[6:9]`` Bandit position [m], velocity [m/s]; ``[9:12]``, ``[12:15]`` the Lady's; ``[15:18]``,
-``[18:21]`` the Guard's (rhcbci). ``sim.lady_bandit_guard.OBS`` names the slices.
+``[18:21]`` the Guard's (rhcbci). ``sim.lbg1.env.OBS`` names the slices.
 
 ## Rewards and info
 
@@ -116,11 +116,11 @@ from gymnasium.vector.vector_env import AutoresetMode
 from numpy.typing import NDArray
 
 from sim import constants as C
-from sim import lbg1_kernel as K
+from sim.lbg1 import kernel as K
 from sim.frames import DEFAULT_ROLL_DEG, roll_pair
 from sim.kepler import elements_to_state, propagate
 from sim.lockstep import LockstepVectorEnv, batched_infos
-from sim.pursuit_evasion import _number, _positive, _state6, action_space, parse_action
+from sim.pe1.env import _number, _positive, _state6, action_space, parse_action
 from sim.scenarios import normalise, Elements, gym_id
 
 __all__ = ["LadyBanditGuardEnv", "LadyBanditGuardVectorEnv", "LBG1Scenario", "SCENARIOS", "lookup", "OBS",
@@ -225,7 +225,7 @@ def lookup(name: str) -> LBG1Scenario:
             raise ValueError(
                 f"{name!r}: KSPDG's LG3-LG6 Guards are obfuscated (Pyarmor) and cannot be reproduced; fly "
                 f"lbg1_lg1_i{key[-1] if key[-1] in '12' else 2} with guard_policy=<your callable> instead "
-                "(see sim.lady_bandit_guard)")
+                "(see sim.lbg1.env)")
         raise ValueError(f"unknown lbg1 scenario {name!r}; valid names: {', '.join(SCENARIOS)}")
     return SCENARIOS[key]
 
@@ -420,7 +420,7 @@ class LadyBanditGuardEnv(gym.Env):
 
     @property
     def state(self) -> NDArray[np.float64]:
-        """A copy of the full internal state row (layout in ``sim.lbg1_kernel``)."""
+        """A copy of the full internal state row (layout in ``sim.lbg1.kernel``)."""
         return self._state.copy()
 
     @property
@@ -519,7 +519,7 @@ class LadyBanditGuardVectorEnv(LockstepVectorEnv):
 
     @property
     def states(self) -> NDArray[np.float64]:
-        """A copy of every row's internal state (layout in ``sim.lbg1_kernel``)."""
+        """A copy of every row's internal state (layout in ``sim.lbg1.kernel``)."""
         return self._S.copy()
 
 

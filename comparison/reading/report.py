@@ -16,14 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from agent.compare import findings
-from agent.compare.cells import fmt as _fmt, job_mode, label as _label, name as _name, several_modes, several_profiles
-from agent.compare.store import ResultStore
+from comparison.reading import findings
+from comparison.reading.cells import fmt as _fmt, job_mode, label as _label, name as _name, several_modes, several_profiles
+from comparison.running.store import ResultStore
 from backends.secrets import redact, secrets
-from agent.compare.study import StudyError
+from comparison.running.study import StudyError
 from agent import games
 from agent import transcript as tr
-from agent.compare.stats import mean_interval, wilson_interval
+from comparison.reading.stats import mean_interval, wilson_interval
 from agent.plots import steps_array
 
 COLUMNS = [
