@@ -33,9 +33,10 @@ from agent import environment
 from agent.loop import run_episode
 from agent.operator import LLMOperator
 import backends
+from backends import engines
 import sim
 
-__all__ = ["Leg", "WORKLOADS", "legs_for", "calibrate", "checked", "own_strategy", "for_backend", "user_cache"]
+__all__ = ["Leg", "WORKLOADS", "legs_for", "calibrate", "checked", "own_strategy", "profile_facts", "for_backend", "user_cache"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,13 @@ def legs_for(workload: str, own_strategy: str | None = None) -> tuple[Leg, ...]:
     return (Leg(own_strategy, "constrained", legs[0].scenario, legs[0].seconds),) + legs
 
 
+def profile_facts(profile: dict[str, Any]) -> dict[str, Any]:
+    """A profile's facts a cost model is checked against (threads resolved: 0 is every core)."""
+    threads = int(profile.get("threads") or 0) or (os.cpu_count() or 1)
+    return {"name": profile.get("name"), "threads": threads, "n_ctx": int(profile["n_ctx"]),
+            "memory_gib": float(profile.get("memory_gib") or 0)}
+
+
 def checked(cm: CostModel, path: Path, model: str, facts: dict[str, Any]) -> CostModel:
     for key in ("threads", "n_ctx"):
         if cm.profile.get(key) != facts[key]:
@@ -103,7 +111,7 @@ def _mode(backend: Any, mode: str) -> Iterator[None]:
 def _clock(threads: int, backend: str | None) -> str:
     """What to fit: a local 1-thread model computes in the deciding thread, so its CPU time is its
     latency without other processes' share of the machine; anything else is timed by the wall."""
-    return "thread_cpu" if threads == 1 and backend in ("llamacpp", "hf") else "wall"
+    return "thread_cpu" if threads == 1 and engines.is_local(backend) else "wall"
 
 
 def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: str = "standard",
@@ -111,7 +119,7 @@ def calibrate(backend: Any, *, model: str, profile: dict[str, Any], workload: st
     """Fly the workload's legs (`legs_for`) on `backend` and fit the cost model of its decisions."""
 
     legs = legs_for(workload, own_strategy)
-    facts = _profile_facts(profile)
+    facts = profile_facts(profile)
     load_before = os.getloadavg()
     start = time.perf_counter()
     samples: list[dict[str, Any]] = []

@@ -25,7 +25,8 @@ from agent.transcript import AppendError, append_line, repair
 from agent.fewshot import FewShotConfigError
 from agent.live import console, results_table, status_line
 from agent.loop import DEFAULT_ACTION_DURATION
-from agent.loop import check_latency, run_episode
+from agent.latency import Latency
+from agent.loop import run_episode
 from agent.plots import plot_run, steps_array
 from agent.strategies import StrategyError
 from backends import BackendError
@@ -56,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="fly episodes with a model or a baseline policy")
-    run.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="engine (default: the model entry's first)")
+    run.add_argument("--backend", choices=list(backends.BACKENDS), help="engine (default: the model entry's first)")
     run.add_argument("--model", help=f"models.toml name, GGUF path or API model id (default {DEFAULT_MODEL} "
                                       f"on pe1, {BASE_MODEL} on the other games or with another --strategy)")
     run.add_argument("--policy", choices=list(POLICIES), help="fly a baseline or the mpc expert instead of a model")
@@ -186,7 +187,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
         raise UsageError("give --policy or --model, not both")
-    latency = _checked("--latency", check_latency, args.latency)
+    latency = _checked("--latency", Latency.parse, args.latency)
     for flag, value in (("--interval", args.interval), ("--burn", args.burn), ("--timeout", args.timeout),
                         ("--action-duration", args.action_duration)):
         _bound(flag, value, 0, strict=True)
@@ -208,10 +209,10 @@ def _run(args: argparse.Namespace) -> int:
         con.print(f"note: --{option.replace('_', '-')} does not apply to a remote model (it runs on the server's "
                   "compute); ignored", style="yellow")
     cost_model = None
-    if args.policy and latency == "calibrated":
+    if args.policy and latency.without_model() != latency:
         con.print("a baseline asks no model: under --latency calibrated its decisions cost no mission time")
-        latency = "none"
-    elif latency == "calibrated" or args.cost_model:
+        latency = latency.without_model()
+    elif latency.mode == "calibrated" or args.cost_model:
         def announce(path: Path) -> None:
             con.print(f"[yellow]no cost model yet for {operator.backend.model_name} with "
                       f"{operator.backend.threads} thread(s) on this machine: calibrating once (a few minutes; "
@@ -226,7 +227,7 @@ def _run(args: argparse.Namespace) -> int:
         seed = args.seed + i
         folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
         transcript = folder / "transcript.jsonl"
-        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {latency} -> {folder}")
+        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {latency.value} -> {folder}")
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                  latency=latency, on_failure=args.on_failure, transcript=transcript,
@@ -244,7 +245,8 @@ def _run(args: argparse.Namespace) -> int:
             append_line(out / "results.jsonl", tr.to_json_line(result.to_dict()))  # whole, or not at all
         except AppendError as exc:
             raise UsageError(f"{exc}; the transcript {transcript} is kept") from None
-        plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
+        plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}",
+                 target=games.for_scenario(args.scenario).target)
         results.append(result)
         if result.latency_fit:
             con.print("cost model vs measured latency: " + _fit_line(result.latency_fit))
@@ -305,7 +307,8 @@ def _replay(args: argparse.Namespace) -> int:
             con.print({**result.get("metrics", {}), "decisions": result["decisions"], "failures": result["failures"]})
     else:
         con.print("[yellow]no result record: the run was cut short; decisions above are all it made[/]")
-    paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}")
+    paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}",
+                     target=games.for_scenario(header.get("scenario")).target)
     con.print("plots: " + ", ".join(str(p) for p in paths))
     return 0
 

@@ -12,7 +12,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["BODY", "INERTIAL", "Command", "COAST", "OperatorDecision", "Operator", "command_from_action", "action_dict"]
+__all__ = ["BODY", "INERTIAL", "Command", "COAST", "OperatorDecision", "Operator", "command_from_action", "action_dict",
+           "give_roll"]
 
 BODY, INERTIAL = 0, 1  # KSPDG ref_frame codes
 
@@ -82,3 +83,13 @@ def action_dict(action: Any) -> dict[str, Any]:
     if getattr(action, "reasoning", None):
         out["reasoning"] = action.reasoning
     return out
+
+
+def give_roll(operator: Any, roll_deg: float | None) -> float | None:
+    """Tell an operator the body frame's roll it flies in [deg] (`sim.frames`), where it has one
+    (`roll_deg`: the vessel-frame prompts and conversions read it). The one place the roll reaches
+    an operator: from the env (`env.unwrapped.roll_deg`, the control loop) or the scenario's game
+    entry (`sim.roll_of`, the KSPDG adapter). Returns the roll given (None: none known)."""
+    if roll_deg is not None and hasattr(operator, "roll_deg"):
+        operator.roll_deg = float(roll_deg)
+    return None if roll_deg is None else float(roll_deg)

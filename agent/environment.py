@@ -45,7 +45,7 @@ DATA_DIRS = ("results", "runs")
 
 def source_root() -> Path:
     """The folder holding this code's checkout (the repository, when it is one)."""
-    return Path(__file__).resolve().parents[2]
+    return Path(__file__).resolve().parents[1]
 
 
 def uncommitted(root: Path | None = None) -> list[str] | None:

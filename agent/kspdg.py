@@ -41,7 +41,7 @@ import numpy as np
 
 from sim import observation as ob
 from agent.build import build_operator
-from agent.decision import COAST, OperatorDecision
+from agent.decision import COAST, OperatorDecision, give_roll
 from agent.loop import DEFAULT_ACTION_DURATION
 from sim.frames import DEFAULT_ROLL_DEG
 import sim
@@ -79,8 +79,7 @@ class LLMOperatorAgent(KSPDGBaseAgent):
         game = (getattr(getattr(operator, "game", None), "name", None) or options.get("game")
                 or (sim.game_of(scenario) if scenario else "pe1"))
         self.obs_len = sim.games.obs_length(game)  # what a sound observation of this game holds (its registry entry)
-        if hasattr(operator, "roll_deg"):
-            operator.roll_deg = self.roll_deg
+        give_roll(operator, self.roll_deg)
         self.operator = operator
         self.interval = float(interval)
         self.action_duration = float(DEFAULT_ACTION_DURATION if action_duration is None else action_duration)

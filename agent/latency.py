@@ -26,7 +26,70 @@ from typing import Any
 import numpy as np
 from backends.secrets import redact
 
-__all__ = ["FEATURES", "CostModel", "features", "fit", "load", "error_stats", "JITTER_STREAM"]
+__all__ = ["FEATURES", "CostModel", "features", "fit", "load", "error_stats", "JITTER_STREAM", "Latency", "LATENCY_MODES"]
+
+LATENCY_MODES = ("measured", "calibrated", "none")
+
+
+@dataclass(frozen=True)
+class Latency:
+    """A latency setting, parsed in one place for every reader (`agent run --latency`, a study
+    profile's `latency`, the control loop's charge, an expert that plans with it): `mode` is
+    "measured" (wall time), "calibrated" (a `CostModel`'s prediction), "none" or "fixed" (`ms`)."""
+
+    mode: str
+    ms: float | None = None
+
+    @classmethod
+    def parse(cls, spec: "str | float | Latency | None") -> "Latency":
+        """`measured` | `calibrated` | `none` | FIXED_MS (any case, a number or its text); None is
+        "none". Anything else is a ValueError saying what is allowed."""
+        if isinstance(spec, Latency):
+            return spec
+        if spec is None:
+            return cls("none")
+        if isinstance(spec, str) and spec.strip().lower() in LATENCY_MODES:
+            return cls(spec.strip().lower())
+        try:
+            ms = float(spec)
+        except (TypeError, ValueError):
+            raise ValueError(f"latency {spec!r} is not valid; use 'measured', 'calibrated', 'none' "
+                             "or milliseconds, e.g. 500") from None
+        if not math.isfinite(ms) or ms < 0:
+            raise ValueError(f"latency {spec!r} must be a finite number of milliseconds >= 0")
+        return cls("fixed", ms)
+
+    @property
+    def value(self) -> str | float:
+        """The normalised setting: the mode's name, or the fixed milliseconds as a float."""
+        return self.ms if self.mode == "fixed" else self.mode
+
+    @property
+    def known_s(self) -> float | None:
+        """Seconds each decision costs when known in advance ("none" 0, fixed ms / 1000), else None."""
+        if self.mode == "none":
+            return 0.0
+        return self.ms / 1000.0 if self.mode == "fixed" else None
+
+    def without_model(self) -> "Latency":
+        """What an operator that asks no model is charged: a baseline under calibrated latency has
+        no model calls to predict, so it counts as none; every other setting is kept."""
+        return Latency("none") if self.mode == "calibrated" else self
+
+    def charger(self, cost_model: "CostModel | None" = None, seed: int | None = None) -> Callable[[Any], float]:
+        """The charge function: decision -> seconds of mission time; `calibrated` needs a cost model."""
+        if self.mode == "none":
+            return lambda d: 0.0
+        if self.mode == "measured":
+            return lambda d: float(d.latency_s)
+        if self.mode == "calibrated":
+            if cost_model is None:
+                raise ValueError("latency 'calibrated' needs a cost model: pass cost_model= (agent.latency.load(FILE)), "
+                                 "or use 'measured'")
+            return cost_model.charger(seed)
+        ms = self.ms
+        return lambda d: ms / 1000.0
+
 
 FORMAT = "llm-spacecraft-operator/cost-model"
 VERSION = 1

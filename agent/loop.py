@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.latency import CostModel, error_stats
-from agent.decision import COAST, Command, Operator, OperatorDecision
+from agent.latency import LATENCY_MODES, CostModel, Latency, error_stats  # noqa: F401 (LATENCY_MODES re-exported)
+from agent.decision import COAST, Command, Operator, OperatorDecision, give_roll
 from agent.results import EpisodeResult, summarise
 from agent.transcript import TranscriptWriter
 
@@ -41,39 +41,15 @@ MAX_STEP = 10.0  # KSPDG's longest burn per step
 DEFAULT_ACTION_DURATION = 0.4  # [s] burn_vec[3] of each step: the paper's agent's apply_throttle actions
 
 
-LATENCY_MODES = ("measured", "calibrated", "none")
-
-
 def check_latency(latency: str | float | None) -> str | float | None:
-    """`measured` | `calibrated` | `none` | FIXED_MS, normalised; anything else says what is allowed."""
-    if latency is None:
-        return None
-    if isinstance(latency, str) and latency.strip().lower() in LATENCY_MODES:
-        return latency.strip().lower()
-    try:
-        ms = float(latency)
-    except (TypeError, ValueError):
-        raise ValueError(f"latency {latency!r} is not valid; use 'measured', 'calibrated', 'none' "
-                         "or milliseconds, e.g. 500") from None
-    if not math.isfinite(ms) or ms < 0:
-        raise ValueError(f"latency {latency!r} must be a finite number of milliseconds >= 0")
-    return ms
+    """`measured` | `calibrated` | `none` | FIXED_MS, normalised (`agent.latency.Latency.parse`)."""
+    return None if latency is None else Latency.parse(latency).value
 
 
-def parse_latency(latency: str | float | None, cost_model: CostModel | None = None,
+def parse_latency(latency: str | float | Latency | None, cost_model: CostModel | None = None,
                   seed: int | None = None) -> Callable[[OperatorDecision], float]:
-    """The charge function: decision -> seconds of mission time; `calibrated` needs a cost model."""
-    mode = check_latency(latency)
-    if mode is None or mode == "none":
-        return lambda d: 0.0
-    if mode == "measured":
-        return lambda d: float(d.latency_s)
-    if mode == "calibrated":
-        if cost_model is None:
-            raise ValueError("latency 'calibrated' needs a cost model: pass cost_model= (agent.latency.load(FILE)), "
-                             "or use 'measured'")
-        return cost_model.charger(seed)
-    return lambda d: mode / 1000.0
+    """The charge function: decision -> seconds of mission time (`Latency.charger`)."""
+    return Latency.parse(latency).charger(cost_model, seed)
 
 
 class _Flight:
@@ -132,7 +108,9 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
         raise ValueError(f"burn {burn!r} must be a positive number of seconds, or None for no limit")
     if on_failure not in ("coast", "hold"):
         raise ValueError(f"on_failure {on_failure!r} is not valid; use 'coast' or 'hold'")
-    charge = parse_latency(latency, cost_model, seed)
+    setting = Latency.parse(latency)  # parsed once: the charge and an expert's plan read the same value
+    latency = setting.value if isinstance(latency, Latency) else latency  # recorded as the caller gave it
+    charge = setting.charger(cost_model, seed)
     scenario = scenario or _scenario_name(env)
     writer = TranscriptWriter(transcript) if isinstance(transcript, (str, bytes)) or hasattr(transcript, "__fspath__") else transcript
 
@@ -140,7 +118,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
     roll = _fly_in_env_frame(operator, env)
     obs, info = env.reset(seed=seed, options=options) if options else env.reset(seed=seed)
     if hasattr(operator, "set_episode"):  # operators that plan with a model are told what a KSPDG agent knows
-        operator.set_episode(scenario=scenario, interval=interval, latency=latency, action_duration=action_duration)
+        operator.set_episode(scenario=scenario, interval=interval, latency=setting, action_duration=action_duration)
     operator.reset()
     decisions: list[OperatorDecision] = []
     charged: list[float] = []
@@ -200,10 +178,7 @@ def run_episode(env: Any, operator: Operator, *, seed: int | None = None, interv
 
 def _fly_in_env_frame(operator: Any, env: Any) -> float | None:
     """Give the operator the env's body-frame roll (when both have one); returns it."""
-    roll = getattr(getattr(env, "unwrapped", env), "roll_deg", None)
-    if roll is not None and hasattr(operator, "roll_deg"):
-        operator.roll_deg = float(roll)
-    return None if roll is None else float(roll)
+    return give_roll(operator, getattr(getattr(env, "unwrapped", env), "roll_deg", None))
 
 
 def _scenario_name(env: Any) -> str:

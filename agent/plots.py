@@ -6,12 +6,13 @@ is visible at all (in the inertial frame the two 500 km arcs lie on top of each 
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agent.games.base import evader
 from sim import observation as ob
 
 
@@ -31,8 +32,10 @@ def _flat_z(ax, xyz: np.ndarray) -> None:
     ax.set_zlim(mid - half, mid + half)
 
 
-def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path]:
-    """Write distance.png and trajectory.png for one episode; returns their paths."""
+def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "",
+             target: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None) -> list[Path]:
+    """Write distance.png and trajectory.png for one episode; returns their paths. `target`: the
+    game's (`Game.target`: the position and velocity distances are to), pe1's evader by default."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -41,8 +44,9 @@ def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t = obs[:, ob.TIME]
-    rel = obs[:, ob.EVADER_POS] - obs[:, ob.PURSUER_POS]
-    vrel = obs[:, ob.EVADER_VEL] - obs[:, ob.PURSUER_VEL]
+    target_pos, target_vel = (target or evader)(obs)
+    rel = target_pos - obs[:, ob.PURSUER_POS]
+    vrel = target_vel - obs[:, ob.PURSUER_VEL]
     dist = np.linalg.norm(rel, axis=1)
     speed = np.linalg.norm(vrel, axis=1)
 
@@ -65,10 +69,10 @@ def plot_run(obs: np.ndarray, out_dir: str | Path, title: str = "") -> list[Path
 
     fig = plt.figure(figsize=(11, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    for sl, name in ((ob.PURSUER_POS, "pursuer"), (ob.EVADER_POS, "evader")):
-        p = obs[:, sl] / 1000.0
+    for path, name in ((obs[:, ob.PURSUER_POS], "pursuer"), (target_pos, "evader")):
+        p = path / 1000.0
         ax.plot(p[:, 0], p[:, 1], p[:, 2], label=name)
-    _flat_z(ax, np.vstack([obs[:, ob.PURSUER_POS], obs[:, ob.EVADER_POS]]) / 1000.0)
+    _flat_z(ax, np.vstack([obs[:, ob.PURSUER_POS], target_pos]) / 1000.0)
     ax.set_xlabel("x [km]")
     ax.set_ylabel("y [km]")
     ax.set_zlabel("z [km]")

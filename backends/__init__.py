@@ -5,7 +5,7 @@
     backend = backends.load("smollm2", backend="openai", base_url="http://127.0.0.1:8000/v1", mode="json_schema")
     decision = backend.decide(messages, grammars.action_format("apply_throttle"))
 
-Engines are registered by name (BACKENDS) and imported on first use, so a missing extra only
+Engines are registered by name (BACKENDS, `backends.engines`) and imported on first use, so a missing extra only
 fails when that engine is asked for, with the pip command to fix it.
 """
 from __future__ import annotations
@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from backends import engines
 from backends.base import PROFILE_OPTIONS, Backend, BackendError, ContextOverflowError, Decision
 from backends.registry import (ModelEntry, adapter_path, checked_digest, fetch_model, get_entry, hf_adapter_path,
                                list_models, load_registry, model_path, models_toml_path, verify_models)
@@ -23,18 +24,14 @@ __all__ = ["load", "engine_for", "Backend", "Decision", "BackendError", "Context
            "list_models", "fetch_model", "verify_models", "load_registry", "get_entry", "ModelEntry",
            "models_toml_path"]
 
-# name -> "module:Class"; register_backend adds more (lm-evaluation-harness style)
-BACKENDS: dict[str, str] = {
-    "llamacpp": "backends.llamacpp:LlamaCppBackend",
-    "hf": "backends.hf:HFBackend",
-    "openai": "backends.openai_api:OpenAIBackend",
-}
-_EXTRAS = {"llamacpp": "llamacpp", "hf": "hf", "openai": "openai"}
+# name -> "module:Class": the one table of engines (`backends.engines`); register_backend adds more
+BACKENDS = engines.ENGINES
 
 
-def register_backend(name: str, target: str | type[Backend]) -> None:
-    """Make `load(..., backend=name)` build `target` (a Backend subclass or "module:Class")."""
-    BACKENDS[name] = target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+def register_backend(name: str, target: str | type[Backend], *, local: bool = False) -> None:
+    """Make `load(..., backend=name)` build `target` (a Backend subclass or "module:Class"), and the
+    name valid in models.toml, `--backend` and a study (`backends.engines.register`)."""
+    engines.register(name, target, local=local)
 
 
 def backend_class(name: str) -> type[Backend]:
@@ -45,7 +42,7 @@ def backend_class(name: str) -> type[Backend]:
     try:
         return getattr(importlib.import_module(module), cls)
     except ImportError as exc:
-        extra = _EXTRAS.get(name, name)
+        extra = engines.EXTRAS.get(name, name)
         raise BackendError(f"backend {name!r} is not installed ({exc.name or exc}); "
                            f"pip install 'llm-spacecraft-operator[{extra}]'") from None
 
@@ -133,6 +130,6 @@ def _build(cls: type[Backend], spec_s: str, backend: str, mode: str, overrides: 
                            f"({', '.join(n for n, e in registry.items() if e.is_local)})")
     # no entry to check it against: the sha256 given (--sha256), else the one recorded on its first use
     digest = checked_digest(path, overrides.pop("sha256", None), what="model")
-    if backend in ("llamacpp", "hf"):
+    if engines.is_local(backend):
         overrides["sha256"] = digest  # described in the results
     return cls(path, mode=mode, **overrides)

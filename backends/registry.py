@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+import backends.engines as engines
 from backends.base import BackendError
 from backends.quantise import quantise
 
@@ -34,8 +35,7 @@ __all__ = ["ModelEntry", "models_toml_path", "load_registry", "get_entry", "cach
            "model_path", "adapter_path", "hf_adapter_path", "list_models", "fetch_model", "verify_models",
            "sha256_file", "path_sha256", "checked_digest", "digest_record", "BACKEND_NAMES"]
 
-BACKEND_NAMES = ("llamacpp", "hf", "openai")
-_LOCAL = ("llamacpp", "hf")
+BACKEND_NAMES = engines.ENGINES  # the engines models.toml may name (`backends.engines`, registered ones too)
 _CHUNK = 1 << 20
 
 
@@ -75,7 +75,7 @@ class ModelEntry:
 
     @property
     def is_local(self) -> bool:
-        return any(b in _LOCAL for b in self.backends)
+        return any(engines.is_local(b) for b in self.backends)
 
     @property
     def default_backend(self) -> str:
@@ -219,11 +219,11 @@ def _entry(file: str, name: str, table: Any, tables: dict[str, Any] | None = Non
     unknown = [b for b in table["backends"] if b not in BACKEND_NAMES]
     if unknown or not table["backends"]:
         raise BackendError(f"{where} field 'backends' must list some of {', '.join(BACKEND_NAMES)}, got {table['backends']!r}")
-    local = any(b in _LOCAL for b in table["backends"])
+    local = any(engines.is_local(b) for b in table["backends"])
     if local:
         for key in _REQUIRED_LOCAL:
             if key not in table:
-                raise BackendError(f"{where} missing required field '{key}' (needed by the {'/'.join(_LOCAL)} backends)")
+                raise BackendError(f"{where} missing required field '{key}' (needed by the {'/'.join(engines.LOCAL)} backends)")
         if "quantise_from" not in table and ("path" in table) == bool(table.get("files")):
             raise BackendError(f"{where} needs exactly one of field 'path' or field 'files'")
         if len(table.get("files", [])) > 1 and "file" not in table:

@@ -12,9 +12,9 @@ from agent.environment import dirty_tree_error
 from comparison.reading.cells import ranked_cells
 from comparison.reading.report import aggregate, write_report
 from comparison.running import calibration
-from comparison.running.executor import LocalExecutor, max_workers
+from comparison.running import executors
+from comparison.running.executor import max_workers
 from comparison.running.limits import usable_cores
-from comparison.running.ray_executor import RayExecutor
 from comparison.running.runner import errors, run_study
 from comparison.running.store import ResultStore
 from comparison.running.study import StudyError, build, read
@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="latency = \"calibrated\": measure the missing cost models (on a quiet machine) and stop")
     p.add_argument("--metric", default="closest_approach", choices=["closest_approach", "closest_approach_continuous"],
                    help="the report's CA: KSPDG's sampled figure (default) or the continuous minimum")
-    p.add_argument("--executor", choices=("local", "ray"),
+    p.add_argument("--executor", choices=tuple(executors.EXECUTORS),
                    help="where batches run: this machine's processes (default) or a Ray cluster; overrides the study's")
     p.add_argument("--force", action="store_true",
                    help="resume into --out although the study changed since its records: the changed cells fly "
@@ -67,11 +67,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def make_executor(kind: str, *, address: str | None, workers: int | None) -> Any:
-    """The executor a study runs on; Ray is imported only when asked for (it is an optional extra)."""
-    if kind == "ray":
-        return RayExecutor(address, workers)
-
-    return LocalExecutor(workers)
+    """The executor a study runs on (`comparison.running.executors`); Ray is imported only when asked
+    for (it is an optional extra)."""
+    return executors.make(kind, address=address, workers=workers)
 
 
 def _chosen_models(in_file: list[Any], names: list[str]) -> list[Any]:

@@ -20,7 +20,7 @@ import gymnasium
 from sim.scenarios import gym_id, normalise
 
 __all__ = ["GAMES", "register", "normalise", "group_of", "module", "module_of", "obs_length", "roll_of",
-           "scenarios", "register_gym"]
+           "scenarios", "register_gym", "added"]
 
 #: game name (its scenario names' prefix) -> the package that builds it
 GAMES: dict[str, str] = {
@@ -28,6 +28,15 @@ GAMES: dict[str, str] = {
     "lbg1": "sim.lbg1",
     "sb1": "sim.sb1",
 }
+
+
+_SHIPPED = dict(GAMES)
+
+
+def added() -> dict[str, str]:
+    """The games registered at run time (name -> package), beyond the shipped table: what a study
+    hands its worker processes, which register them again before flying."""
+    return {k: v for k, v in GAMES.items() if _SHIPPED.get(k) != v}
 
 
 def register(name: str, package: str) -> None:

@@ -274,7 +274,7 @@ def test_a_results_folder_in_the_repository_is_written_only_from_a_clean_tree(tm
     from agent.environment import dirty_tree_error
 
     repo = tmp_path / "repo"
-    for folder in ("agent", "sim", "backends", "grammars", "training", "kspserver"):
+    for folder in ("agent", "sim", "backends", "grammars", "comparison", "training", "kspserver"):
         if (ROOT / folder).is_dir():
             shutil.copytree(ROOT / folder, repo / folder)  # with __pycache__: numba's compiled kernels too
     shutil.copy(ROOT / "models.toml", repo / "models.toml")

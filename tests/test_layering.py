@@ -16,9 +16,12 @@ ALLOWED = {"sim": set(), "grammars": set(), "backends": {"grammars"}, "agent": {
            "kspserver": {"sim"}}  # a kRPC server over the simulator; only the `agent serve` entry point loads it
 
 
-# module -> the module-level table in it whose strings name modules it loads by name (importlib):
-# each string ("pkg.mod" or "pkg.mod:Class") is an import of that module from the registry's module
-REGISTRIES = {"agent.games": "REGISTRY", "sim.games": "GAMES", "backends": "BACKENDS"}
+# module that loads by name (importlib) -> (the module holding its table, the table's name): each
+# string in the table ("pkg.mod" or "pkg.mod:Class") is an import of that module by the loader; a
+# module that only reads the names (models.toml checking engine names, say) imports none of them
+REGISTRIES = {"agent.games": ("agent.games", "REGISTRY"), "sim.games": ("sim.games", "GAMES"),
+              "backends": ("backends.engines", "ENGINES"),
+              "comparison.running.executors": ("comparison.running.executors", "EXECUTORS")}
 # modules that load a module named at run time by the user (not ours): the worker's `prepare` hook
 LOADS_USERS_CODE = {"comparison.running.worker"}
 # inside a package: rooms that may not import another (running writes results, reading reads them,
@@ -73,8 +76,8 @@ def _registry(path: Path, table: str) -> set[str]:
 def _loaded_by_name(mods: dict[str, Path]) -> dict[str, set[str]]:
     """Each registry's module -> the modules its table names (edges the AST of an import cannot show)."""
     out = {}
-    for owner, table in REGISTRIES.items():
-        names = _registry(mods[owner], table)
+    for owner, (holder, table) in REGISTRIES.items():
+        names = _registry(mods[holder], table)
         unknown = {n for n in names if n not in mods}
         assert not unknown, f"{owner}.{table} names modules that do not exist: {sorted(unknown)}"
         out[owner] = names

@@ -13,7 +13,7 @@ from typing import Any
 from training.holdout import TRAINING_SEED_BASE
 from agent.build import build_operator
 from agent.games.base import POLICIES
-from agent.loop import parse_latency
+from agent.latency import Latency
 from training.dataset import build
 from training.demos import generate
 from training.record import record
@@ -34,7 +34,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "keys (the default with a --student that replies with keys)")
     d.add_argument("--student", help="DAgger: a model (models.toml name or GGUF) flies, the expert labels its states")
     d.add_argument("--strategy", help="the student's strategy (default: what its models.toml entry was trained on, else tuned)")
-    d.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="the student's engine")
+    d.add_argument("--backend", choices=list(backends.BACKENDS), help="the student's engine")
     d.add_argument("--threads", type=int, help="CPU threads for the student")
     d.add_argument("--latency", help="measured | FIXED_MS | none (default: a fixed latency drawn per episode, "
                                      "500-1500 ms; a student's measured latency with --student)")
@@ -72,7 +72,7 @@ def _demos(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed {args.seed} is an evaluation seed; training episodes use seeds >= {TRAINING_SEED_BASE}")
     latency = args.latency or ("measured" if args.student else None)
     if latency is not None:
-        parse_latency(latency)
+        Latency.parse(latency)
     timeout = args.timeout or 240.0
     student = None
     if args.student:

@@ -23,7 +23,7 @@ import sim
 from agent.games.base import POLICIES, Approach, Game, metric, unit
 from agent.strategies import StrategyError
 
-__all__ = ["Game", "GAMES", "REGISTRY", "register", "make_policy", "POLICIES", "Approach", "unit", "metric", "get", "for_scenario", "for_observation", "check_strategy"]
+__all__ = ["Game", "GAMES", "REGISTRY", "register", "added", "make_policy", "POLICIES", "Approach", "unit", "metric", "get", "for_scenario", "for_observation", "check_strategy"]
 
 #: game name -> the module whose `GAME` is that game's operator half. A static table of names: the
 #: layering test reads it as the imports they are; `register` adds a user's game at run time.
@@ -64,6 +64,14 @@ def check_strategy(strategy: Any, game: str | Game | None) -> None:
         allowed = ", ".join(names.get(s, s) for s in g.styles)
         raise StrategyError(f"strategy {strategy.name!r} is not available for {g.name} scenarios "
                             f"(the {strategy.style} style is the pe1 paper's); choose from {allowed}")
+
+
+_SHIPPED = dict(REGISTRY)
+
+
+def added() -> dict[str, str]:
+    """The games registered at run time (name -> module), beyond the shipped table."""
+    return {k: v for k, v in REGISTRY.items() if _SHIPPED.get(k) != v}
 
 
 def register(name: str, module: str) -> None:

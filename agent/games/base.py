@@ -11,10 +11,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight"]
+__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight", "evader"]
 
 #: the baselines every game names (`make_policy(name)`); a game may refuse one it has not
 POLICIES = ("naive", "predictive", "lambert", "mpc")
+
+
+def evader(steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """pe1's layout (lbg1 and sb1 keep it): the target's position and velocity, columns 9:12 and 12:15
+    of an (n, obs) batch of observations (own position and velocity are 3:6 and 6:9 in every game)."""
+    return steps[:, 9:12], steps[:, 12:15]
 
 
 @dataclass(frozen=True)
@@ -34,6 +40,7 @@ class Game:
     summarise: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None  # results -> those keys
     primary: tuple[str, str] = ("avg", "average closest approach [m]")  # the plots' y axis
     metrics: tuple[str, ...] = field(default_factory=tuple)  # info keys an episode result keeps
+    target: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] = evader  # (n, obs) -> what distances are to
 
 
 def unit(v: np.ndarray) -> np.ndarray:

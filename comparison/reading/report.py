@@ -410,7 +410,8 @@ def _series(rec: dict[str, Any], root: Path) -> tuple[Any, Any] | None:
         return None
 
     obs = steps_array(tr.read(path))
-    return obs[:, 0], np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
+    target = games.for_scenario(rec.get("job", {}).get("scenario")).target(obs)[0]
+    return obs[:, 0], np.linalg.norm(target - obs[:, 3:6], axis=1)
 
 
 def _distance_plot(records: list[dict[str, Any]], folder: Path, plt: Any) -> Path:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.build import build_operator
-from agent.calibration import calibrate, checked, own_strategy
+from agent.calibration import calibrate, checked, own_strategy, profile_facts
 from agent.latency import CostModel, load
 from backends.secrets import redact
 from comparison.running.limits import limit_memory
@@ -30,16 +30,10 @@ def file_name(job: dict[str, Any]) -> str:
     return f"{subject}@{job['profile']['name']}.json".replace("/", "_")
 
 
-def _profile_facts(profile: dict[str, Any]) -> dict[str, Any]:
-    threads = int(profile.get("threads") or 0) or (os.cpu_count() or 1)
-    return {"name": profile.get("name"), "threads": threads, "n_ctx": int(profile["n_ctx"]),
-            "memory_gib": float(profile.get("memory_gib") or 0)}
-
-
 def load_for(job: dict[str, Any], directory: str | Path) -> CostModel:
     """The stored cost model of the job's model and profile; a mismatch names the file and the fix."""
     path = Path(directory) / file_name(job)
-    return checked(load(path), path, job["model"], _profile_facts(job["profile"]))
+    return checked(load(path), path, job["model"], profile_facts(job["profile"]))
 
 
 def _error_note(path: Path) -> Path:

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from comparison.running.limits import thread_env, usable_cores
-from comparison.running.study import Profile
+from comparison.running.profile import Profile
 from comparison.running.worker import STOPPED_EXIT
 from comparison.running.worker import batch_main
 
@@ -100,7 +100,8 @@ class LocalExecutor(Executor):
 
     name = "local"
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, *, address: str | None = None) -> None:
+        # address: the executors' common signature (`executors.make`); this machine joins no cluster
         self.workers = workers
         self._ctx = mp.get_context("spawn")
         self._queue = self._ctx.Queue()

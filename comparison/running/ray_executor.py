@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from comparison.running.executor import Event, Executor, LocalExecutor
-from comparison.running.study import Profile, StudyError
+from comparison.running.profile import Profile, StudyError
 from comparison.running.limits import usable_cores
 from agent.transcript import plain
 from backends.secrets import secrets

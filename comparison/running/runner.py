@@ -38,6 +38,7 @@ from backends import BackendError
 from backends.registry import models_toml_path
 import backends
 import sim
+from agent import games
 
 RESULTS = "results.jsonl"
 LOCK = ".lock"
@@ -286,7 +287,7 @@ def errors(study: Study, store: ResultStore) -> int:
 def batch_spec(jobs: list[Job], out: Path, study: Study, prepare: str | None,
                costs: "calibration.StudyCostModels | None" = None) -> dict[str, Any]:
     """What a worker needs to fly a batch anywhere: the jobs (each with its cost model when latency
-    is calibrated), the driver's models.toml and files."""
+    is calibrated), the driver's models.toml and files, and the games registered at run time."""
 
     reg_path = models_toml_path()
     try:
@@ -297,9 +298,13 @@ def batch_spec(jobs: list[Job], out: Path, study: Study, prepare: str | None,
     dicts = [j.to_dict() for j in jobs]
     if costs is not None:
         dicts = [costs.attach(d) for d in dicts]
-    return {"jobs": dicts, "out_dir": str(out.resolve()), "study": study.name,
+    spec = {"jobs": dicts, "out_dir": str(out.resolve()), "study": study.name,
             "prepare": prepare, "registry": registry,
             "driver": {"host": socket.gethostname(), "files": files, "cwd": os.getcwd()}}
+    added = {"sim": sim.games.added(), "agent": games.added()}
+    if any(added.values()):  # games registered at run time: the worker registers them too
+        spec["games"] = added
+    return spec
 
 
 def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, batch_size: int = 5,

@@ -34,7 +34,9 @@ from agent.build import MODES
 from agent.calibration import WORKLOADS
 from agent.games.base import POLICIES
 from agent.loop import MAX_STEP
-from agent.loop import check_latency
+from agent.latency import Latency
+from comparison.running import executors
+from comparison.running.profile import Profile, StudyError  # noqa: F401 (re-exported: the study file's types)
 from agent.strategies import StrategyError, parse
 from backends import BackendError
 import backends
@@ -52,30 +54,10 @@ TOP_KEYS = {"name", "description", "models", "strategies", "modes", "baselines",
             "profiles", "env", "run", "calibration", "skip", "executor"}
 SKIP_KEYS = {"model", "strategy", "mode", "scenario", "profile"}
 CALIBRATION_KEYS = {"dir", "workload"}
-EXECUTORS = ("local", "ray")
-BACKENDS = ("llamacpp", "hf", "openai")
 MAX_THREADS = 1024
 MIN_MEMORY_GIB = 0.25  # Python, numpy and the simulator alone map about 0.5 GiB
 MAX_N_CTX = 1 << 20
 MAX_SEEDS = 100_000
-
-
-class StudyError(ValueError):
-    """A study file that cannot run; the message names the file, the field and the fix."""
-
-
-@dataclass(frozen=True)
-class Profile:
-    """Compute limits applied to each model's worker process."""
-
-    name: str
-    threads: int  # 0 = every core
-    memory_gib: float  # 0 = no cap
-    n_ctx: int
-    latency: str
-
-    def resolved_threads(self) -> int:
-        return self.threads or (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -177,7 +159,7 @@ def _profile(name: str, table: dict[str, Any], where: str) -> Profile:
     _require(merged["n_ctx"] <= MAX_N_CTX, where, f"profile {name!r}: n_ctx {merged['n_ctx']} is more than {MAX_N_CTX:,}")
 
     try:
-        latency = check_latency(merged["latency"])
+        latency = Latency.parse(merged["latency"]).value
     except ValueError as exc:
         raise StudyError(f"{where}: profile {name!r}: {exc}") from None
     latency = merged["latency"] if isinstance(latency, float) else latency
@@ -240,7 +222,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
     scenarios = data.get("scenarios")
     _require(isinstance(scenarios, list) and scenarios, where, "scenarios must be a non-empty list, e.g. [\"pe1_e3_i3\"]")
     for s in scenarios:
-        _require(s in sim.ALL_SCENARIOS, where, f"unknown scenario {s!r}; valid: {', '.join(sim.ALL_SCENARIOS)}")
+        known = sim.games.scenarios()  # every registered game's (a user's too)
+        _require(s in known, where, f"unknown scenario {s!r}; valid: {', '.join(known)}")
     seeds = _seeds(data.get("seeds", 1), where, "seeds")
 
     run_mode = data.get("run", {}).get("mode", "constrained") if isinstance(data.get("run"), dict) else "constrained"
@@ -294,8 +277,8 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
                             "base_url = ..., seeds = ... }")
             _require(m.get("base_url") is None or m.get("backend") == "openai", where,
                      f"model {m['name']!r}: base_url needs backend = \"openai\" (an OpenAI-compatible server)")
-            _require(m.get("backend") is None or m.get("backend") in BACKENDS, where,
-                     f"model {m['name']!r}: unknown backend {m.get('backend')!r}; choose from {', '.join(BACKENDS)}")
+            _require(m.get("backend") is None or m.get("backend") in backends.BACKENDS, where,
+                     f"model {m['name']!r}: unknown backend {m.get('backend')!r}; choose from {', '.join(backends.BACKENDS)}")
             mp = m.get("profile", pname)
             _require(mp in profiles, where, f"model {m['name']!r}: profile {mp!r} is not defined; add [profiles.{mp}]")
             # a model's own strategies (a tuned model flies the prompt it was trained on)
@@ -316,7 +299,7 @@ def build(data: dict[str, Any], where: str = "<study>") -> Study:
         _require(b in POLICIES, where, f"unknown baseline {b!r}; choose from {', '.join(POLICIES)}")
     _require(models or baselines, where, "give at least one model or baseline")
     executor = data.get("executor", "local")
-    _require(executor in EXECUTORS, where, f"executor {executor!r}: choose from {', '.join(EXECUTORS)}")
+    _require(executor in executors.EXECUTORS, where, f"executor {executor!r}: choose from {', '.join(executors.EXECUTORS)}")
 
     jobs = []
     def skipped(**fields: str) -> bool:

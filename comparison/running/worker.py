@@ -28,10 +28,14 @@ from typing import Any
 
 from comparison.running.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
 from backends.base import is_out_of_memory
+import numpy as np
+
+import sim
+from agent import games
 from agent import transcript as tr
 from agent.build import build_operator
 from agent import environment
-from agent.latency import CostModel
+from agent.latency import CostModel, Latency
 from agent.plots import steps_array
 from agent.transcript import plain
 from backends import BackendError
@@ -91,12 +95,11 @@ def transcript_name(key: str) -> str:
     return key.replace("|", "__").replace("/", "_").replace("@", "_at_") + ".jsonl"
 
 
-def distance_series(transcript: Path) -> dict[str, list[float]]:
-    """Mission time and distance at every step, so reports can plot without the transcripts."""
-    import numpy as np
-
+def distance_series(transcript: Path, scenario: str | None = None) -> dict[str, list[float]]:
+    """Mission time and distance (to the game's target, `Game.target`) at every step, so reports can
+    plot without the transcripts."""
     obs = steps_array(tr.read(transcript))
-    d = np.linalg.norm(obs[:, 9:12] - obs[:, 3:6], axis=1)
+    d = np.linalg.norm(games.for_scenario(scenario).target(obs)[0] - obs[:, 3:6], axis=1)
     return {"t": [round(float(x), 2) for x in obs[:, 0]], "distance": [round(float(x), 2) for x in d]}
 
 
@@ -209,6 +212,14 @@ def _prepare(target: str | None) -> Callable[[Any, dict[str, Any]], dict[str, An
     return getattr(importlib.import_module(module), name)
 
 
+def _register_games(added: dict[str, dict[str, str]]) -> None:
+    """The games the driver registered at run time (a user's), registered here as there."""
+    for name, module in added.get("sim", {}).items():
+        sim.games.register(name, module)
+    for name, module in added.get("agent", {}).items():
+        games.register(name, module)
+
+
 def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = lambda: True) -> None:
     """Fly `spec["jobs"]` (same model, same profile) and emit one record per episode.
 
@@ -237,6 +248,7 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
                    secrets()))
 
     try:
+        _register_games(spec.get("games") or {})
         use_registry(spec.get("registry"))
         state["remote"] = resolve_model(first, spec.get("driver", {}))
     except Exception as exc:  # noqa: BLE001 - a model that cannot be had here is a row, not a hung study
@@ -295,8 +307,9 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
             env = sim.make(job["scenario"], **job["env"])
             run = job["run"]
             latency = profile["latency"]
-            if latency == "calibrated" and cost_model is None:  # a baseline: its decisions cost no model time
-                latency = "none"
+            if cost_model is None:  # a baseline (a model job without one stopped above): Latency.without_model
+                setting = Latency.parse(latency)
+                latency = latency if setting.without_model() == setting else setting.without_model()
             result = run_episode(env, operator, seed=job["seed"], interval=float(run.get("interval", 5.0)),
                                  action_duration=float(run.get("action_duration", DEFAULT_ACTION_DURATION)),
                                  burn=run.get("burn"), latency=latency,
@@ -316,4 +329,4 @@ def run_batch(spec: dict[str, Any], emit: Emit, *, alive: Callable[[], bool] = l
             continue
         send(job, "ok", result=result.to_dict(), operator=info, load_seconds=load_s,
              transcript=str(transcript.relative_to(root)) if root == Path(spec["out_dir"]) else str(transcript),
-             series=distance_series(transcript), **extra)
+             series=distance_series(transcript, job["scenario"]), **extra)

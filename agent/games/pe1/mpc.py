@@ -49,6 +49,7 @@ import numpy as np
 
 import sim
 from agent.decision import Command, OperatorDecision
+from agent.latency import Latency
 from sim import observation as ob
 
 # Look-ahead [s] and fuel weight [m/kg]; against E2's random evader shorter plans and less thrift
@@ -155,14 +156,8 @@ class MPCPolicy:
         self.set_scenario(scenario)
         self.interval = float(interval)
         self.action_duration = action_duration
-        spec = latency.strip().lower() if isinstance(latency, str) else latency
-        if spec is None or spec == "none":
-            self.latency = 0.0
-        else:
-            try:
-                self.latency = float(spec) / 1000.0
-            except (TypeError, ValueError):  # "measured" and other modes: not known in advance
-                self.latency = self.default_latency
+        known = Latency.parse(latency).known_s  # "measured" and "calibrated": not known in advance
+        self.latency = self.default_latency if known is None else known
 
     def hold(self, throttle: Any, ref_frame: int) -> None:
         """Tell the policy which command is held until its next answer acts (DAgger: the student's)."""
