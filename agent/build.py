@@ -14,26 +14,22 @@ import backends
 DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
-# An untuned model's strategy when none is named, on every game. pe1: results/paper (README, "The
-# paper's ablations", 3 seeds, the decoder fixed) found the compact facts with the hand-written
-# replies closest, or level with the closest, for each model, at about a quarter of the paper's
-# prompt's new tokens a decision: Qwen2.5-Coder-0.5B 19.3 m (58.0 m closer than on the paper's
-# prompt, p = 0.001), Gemma 3 270M 41.1 m in text mode (3.1 m closer, p = 0.72), SmolLM2-135M
-# (BASE_MODEL) 86.6 m (6.0 m closer, p = 0.87). lbg1 and sb1: no study has ranked the strategies
-# there.
+# An untuned model's strategy when none is named, on every game. pe1: the study that chose it is
+# results/paper (README, "The paper's ablations": the figures, intervals and tests are there and in
+# results/paper/report.md, not here): the compact facts with the hand-written replies flew closest,
+# or level with the closest, for each model, at about a quarter of the paper's prompt's new tokens a
+# decision. lbg1 and sb1: no study has ranked the strategies there.
 DEFAULT_STRATEGY = "compact+fewshot"
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
 # The mode a strategy flies in when none is named: "text" where results/paper found the line of
-# text flies closer than the bare call and never fails (augmented+fewshot, 3 seeds: 132.0 m closer
-# for SmolLM2 and 65.5 m for Gemma, p < 0.001; Qwen's bare call 15.9 m closer, p = 0.54);
-# "constrained" for every other strategy (mixed or unmeasured) and for a tuned model, which was
-# trained on bare calls.
+# text flies closer than the bare call and never fails (augmented+fewshot; README, "The paper's
+# ablations"); "constrained" for every other strategy (mixed or unmeasured) and for a tuned model,
+# which was trained on bare calls.
 DEFAULT_MODES = {"augmented+fewshot": "text"}
 # Where one model's measured mode differs from its strategy's, per (game, model, strategy): on
-# pe1's compact prompt Gemma 3 270M flies 88.4 m closer with the line (p = 0.002), while for
-# SmolLM2 the line is 125.8 m farther (p = 0.14) and for Qwen 3.6 m farther (p = 0.63).
+# pe1's compact prompt Gemma 3 270M flies closer with the line (README, "The paper's ablations").
 MODEL_MODES = {("pe1", "gemma3-270m", "compact+fewshot"): "text"}
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
 

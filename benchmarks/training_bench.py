@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.toy_dataset import write_dataset
+
 VARIANTS = [("lora", "fp32"), ("lora", "bf16"), ("lora", "bf16-base"), ("full", "fp32"), ("full", "bf16")]
 MODELS = ("smollm2-135m", "qwen2.5-coder-0.5b")
 
@@ -104,9 +106,6 @@ def main(argv: list[str]) -> int:
     a = p.parse_args(argv)
     data = Path(a.data) if a.data else None
     if data is None:
-        sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-        from tests.toy_dataset import write_dataset
-
         data = write_dataset(Path(tempfile.mkdtemp()) / "toy")
     models = [m for m in MODELS if not a.only or m in a.only.split(",")]
     variants = [tuple(v.split(":")) for v in a.variants.split(",")] if a.variants else VARIANTS

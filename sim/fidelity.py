@@ -3,7 +3,7 @@
     python -m sim.fidelity                    # the committed PE1_E1_I3 keyboard run, the measured roll
     python -m sim.fidelity --roll-deg -90     # the same with another roll (-90: down = minus the orbit normal)
 
-The log (``tests/data/``, see its README) holds KSPDG's observation at every agent step in which a
+The log (``sim/data/``, see its README) holds KSPDG's observation at every agent step in which a
 key was held, with the body-frame throttle of that step. Two facts of the log shape the method:
 
 * **KSPDG's runner pipeline**: an action is flown in the step *after* the observation it answers,
@@ -45,7 +45,7 @@ import sim
 __all__ = ["TELEMETRY", "Telemetry", "IntervalResidual", "Replay", "load_telemetry", "interval_residuals",
            "replay", "summary", "main"]
 
-TELEMETRY = Path(__file__).resolve().parents[1] / "tests" / "data" / "pe1_e1_i3_keyboard_20231016.csv"
+TELEMETRY = Path(__file__).resolve().parent / "data" / "pe1_e1_i3_keyboard_20231016.csv"
 TICK = C.PHYSICS_TICK  # 0.02 s
 STEP = 0.54  # [s] one KSPDG step of a 0.5 s action in the log (0.5 s held + the kRPC round trip)
 CONSECUTIVE = 0.6  # [s] two rows closer than this are consecutive steps
@@ -75,7 +75,7 @@ def load_telemetry(path: str | Path = TELEMETRY) -> Telemetry:
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"telemetry file {p} not found; pass --csv PATH (the repository has "
-                                f"tests/data/pe1_e1_i3_keyboard_20231016.csv)")
+                                f"sim/data/pe1_e1_i3_keyboard_20231016.csv)")
     thr, obs = [], []
     with open(p, newline="") as f:
         for row in csv.DictReader(f):

@@ -224,10 +224,10 @@ def test_report_columns_say_which_closest_approach_they_show_and_old_records_sta
 
 
 def test_a_model_may_fly_its_own_strategies_beside_the_studys():
-    study = build({"name": "own", "models": ["smollm2-135m", {"name": "smollm2-135m-mpc", "strategies": ["tuned"]}],
+    study = build({"name": "own", "models": ["smollm2-135m", {"name": "smollm2-135m-mpc-discrete", "strategies": ["tuned+discrete"]}],
                    "strategies": ["compact+fewshot"], "scenarios": ["pe1_e1_i3", "pe1_e3_i3"], "seeds": 2}, "own.toml")
     cells = {(j.model, j.strategy) for j in study.jobs}
-    assert cells == {("smollm2-135m", "compact+fewshot"), ("smollm2-135m-mpc", "tuned")}
+    assert cells == {("smollm2-135m", "compact+fewshot"), ("smollm2-135m-mpc-discrete", "tuned+discrete")}
     assert len(study.jobs) == 2 * 2 * 2 and len({j.key for j in study.jobs}) == 8
     with pytest.raises(StudyError, match="model 'x': strategies must be a non-empty list"):
         build({"models": [{"name": "x", "strategies": []}], "scenarios": ["pe1_e1_i3"]}, "bad.toml")

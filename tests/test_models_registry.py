@@ -50,10 +50,8 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_o
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
                          "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gpt-3.5-turbo", "gpt-4o-mini",
-                         "smollm2-135m-mpc", "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
+                         "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
                          "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger"]
-    tuned = reg["smollm2-135m-mpc"]
-    assert tuned.base == "smollm2-135m" and tuned.strategy == "tuned" and tuned.adapter.endswith("smollm2-135m-mpc.gguf")
     keys = reg["smollm2-135m-mpc-discrete"]  # the keys adapter, trained on the Q4_1 file
     assert keys.base == "smollm2-135m" and keys.strategy == "tuned+discrete"
     assert keys.adapter.endswith("smollm2-135m-mpc-discrete.gguf") and len(keys.adapter_sha256) == 64
@@ -260,7 +258,7 @@ def test_every_shipped_adapter_is_in_the_repository_with_the_sha256_models_toml_
     """A fresh clone flies the tuned models with nothing trained by hand: their files must be here."""
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     tuned = [e for e in load_registry().values() if e.adapter]
-    assert len(tuned) == 5
+    assert len(tuned) == 4
     for entry in tuned:  # the loaders' own resolution and sha256 check (BackendError on a mismatch)
         assert adapter_path(entry, force=True).parent == ROOT / "adapters", entry.name
         assert (hf_adapter_path(entry) / "adapter_model.safetensors").is_file(), entry.name

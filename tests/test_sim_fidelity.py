@@ -1,4 +1,4 @@
-"""The simulator against real KSP: a logged PE1_E1_I3 run (tests/data, MIT licence), interval by
+"""The simulator against real KSP: a logged PE1_E1_I3 run (sim/data, MIT licence), interval by
 interval and replayed open loop. The measured roll reproduces KSP; the old frame does not."""
 
 import numpy as np

@@ -22,7 +22,7 @@ pytest.importorskip("datasets")
 
 import backends  # noqa: E402
 from grammars import action_format  # noqa: E402
-from tests.toy_dataset import write_dataset  # noqa: E402
+from benchmarks.toy_dataset import write_dataset  # noqa: E402
 from training.export import converter_dir, export_adapter  # noqa: E402
 from training.finetune import Encoder, FinetuneConfig, FinetuneError, dataset_format, finetune, read_split, resolve_base  # noqa: E402
 

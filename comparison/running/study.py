@@ -6,7 +6,7 @@ its results file already holds and a report can group rows without guessing.
     name = "onboard"
     models = ["smollm2-135m", { name = "gpt-4o-mini", backend = "openai" },
               { name = "qwen2.5-coder-1.5b", profile = "onboard_4gib" },   # a model's own profile
-              { name = "smollm2-135m-mpc", strategies = ["tuned"] },       # a model's own strategies
+              { name = "smollm2-135m-mpc-discrete", strategies = ["tuned+discrete"] },  # its own strategies
               { name = "qwen2.5-coder-0.5b", seeds = 3 },                  # fewer seeds for a slow model
               { name = "smollm2-135m", backend = "openai", base_url = "http://127.0.0.1:8080/v1" }]
     strategies = ["augmented+fewshot"]

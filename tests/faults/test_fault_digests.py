@@ -17,8 +17,8 @@ from backends import BackendError
 from backends.registry import get_entry, hf_adapter_path, model_path, models_toml_path
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = "adapters/smollm2-135m-mpc-peft"
-SHIPPED_DIGEST = "d5d2b2f48636e096e828a1bbab7c5cb99a8142d691f5e00365b8f86a47010da5"  # path_sha256 of it
+SHIPPED = "adapters/smollm2-135m-mpc-discrete-peft"
+SHIPPED_DIGEST = "8a1c6c08d2d61101a079cba665fc2fa490c9a80925936a3bdadab1e43e0ac812"  # path_sha256 of it
 
 
 def path_sha256(folder: Path) -> str:
@@ -47,8 +47,8 @@ def adapter(tmp_path, monkeypatch):
     copy = tmp_path / "peft"
     shutil.copytree(ROOT / SHIPPED, copy)
     text = models_toml_path().read_text()
-    block = text[text.index("[models.smollm2-135m-mpc]"):].split("\n\n")[0]
-    pinned = block.replace("[models.smollm2-135m-mpc]", "[models.pinned]").replace(f'"{SHIPPED}"', f'"{copy}"')
+    block = text[text.index("[models.smollm2-135m-mpc-discrete]"):].split("\n\n")[0]
+    pinned = block.replace("[models.smollm2-135m-mpc-discrete]", "[models.pinned]").replace(f'"{SHIPPED}"', f'"{copy}"')
     unpinned = "\n".join(line for line in pinned.replace("[models.pinned]", "[models.unpinned]").splitlines()
                          if not line.startswith("hf_adapter_sha256"))
     toml = tmp_path / "models.toml"
@@ -60,7 +60,7 @@ def adapter(tmp_path, monkeypatch):
 
 
 def test_the_shipped_peft_adapters_have_the_digests_their_entries_pin():
-    assert get_entry("smollm2-135m-mpc").hf_adapter_sha256 == SHIPPED_DIGEST == path_sha256(ROOT / SHIPPED)
+    assert get_entry("smollm2-135m-mpc-discrete").hf_adapter_sha256 == SHIPPED_DIGEST == path_sha256(ROOT / SHIPPED)
     for name in ("smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger",
                  "qwen2.5-coder-0.5b-q4_0-mpc-discrete"):
         entry = get_entry(name)

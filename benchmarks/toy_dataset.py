@@ -3,7 +3,8 @@
 The real datasets come from `agent dataset build` (the `mpc` expert); this one only has to have
 the same shape: one system + one user (the compact observation) + the assistant reply exactly as
 the apply_throttle grammar emits it, split by episode. Run as a script to write one:
-`python tests/toy_dataset.py OUT_DIR [--seeds N]`.
+`python -m benchmarks.toy_dataset OUT_DIR [--seeds N]`. The training benchmark and the training
+tests both use it (it lives here, not in tests/, so no library or benchmark code reads from tests/).
 """
 from __future__ import annotations
 
