@@ -34,6 +34,9 @@ from backends.secrets import redact
 from backends.secrets import secrets
 import backends
 import sim
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
 
@@ -233,8 +236,6 @@ def _run(args: argparse.Namespace) -> int:
                                  latency=latency, on_failure=args.on_failure, transcript=transcript,
                                  scenario=args.scenario, cost_model=cost_model, action_duration=duration)
         else:
-            from rich.live import Live
-
             with Live(console=con, refresh_per_second=8, transient=False) as live:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                      latency=latency, on_failure=args.on_failure, transcript=transcript,
@@ -276,9 +277,6 @@ def _fresh_folder(base: Path) -> Path:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
     path = Path(args.transcript)
     if not path.is_file():
         raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
@@ -314,9 +312,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _models(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
     con = Console()
     if args.models_command in (None, "list"):
         table = Table(title="models.toml")

@@ -10,6 +10,7 @@ from rich.text import Text
 
 from sim import observation as ob
 from agent import games
+import sys
 
 
 def status_line(update: dict[str, Any]) -> Text:
@@ -58,6 +59,5 @@ def results_table(results: Sequence[Any], title: str = "episode metrics") -> Tab
 
 def console(quiet: bool = False) -> Console:
     """Where the CLI writes. Piped output (make demo, CI logs) gets a wide table, not 80 columns."""
-    import sys
 
     return Console(stderr=False, quiet=quiet, width=None if sys.stdout.isatty() else 160)

@@ -27,6 +27,7 @@ from backends.secrets import register_key_variable
 from grammars import ActionFormat, ParseError
 from grammars.actions import loads_reply
 from backends.secrets import redact
+import ipaddress
 
 try:
     import openai
@@ -197,7 +198,6 @@ class OpenAIBackend(Backend):
 
 def is_loopback(host: str) -> bool:
     """Whether `host` is this machine (localhost, 127.0.0.0/8, ::1): a key sent there stays here."""
-    import ipaddress
 
     if host.lower() in ("localhost", "localhost.localdomain"):
         return True

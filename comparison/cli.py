@@ -18,6 +18,10 @@ from comparison.running.limits import usable_cores
 from comparison.running.runner import errors, run_study
 from comparison.running.store import ResultStore
 from comparison.running.study import StudyError, build, read
+from pathlib import Path
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+import dataclasses
+import sys
 
 USER_ERRORS = (StudyError,)
 
@@ -102,7 +106,6 @@ def _study(args: argparse.Namespace) -> Any:
         raise StudyError("give a study file (e.g. studies/onboard.toml) or --models/--scenarios flags, or --report DIR")
     study = build(data, where)
     if getattr(args, "api_key_env", None) or getattr(args, "allow_insecure", False):  # the user's consent, not the file's
-        import dataclasses
 
         study.jobs = [dataclasses.replace(j, api_key_env=args.api_key_env, allow_insecure=args.allow_insecure)
                       if j.base_url else j for j in study.jobs]
@@ -124,7 +127,6 @@ def _top_cells(study: Any, out: Any, n: int) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run (or resume) the study, then write the report."""
-    from pathlib import Path
 
 
 
@@ -167,7 +169,6 @@ def run(args: argparse.Namespace) -> int:
     if kind == "local" and args.workers and args.workers > max_workers(study.profile):
         print(f"note: --workers {args.workers} is more than this machine's cores allow at "
               f"{study.profile.resolved_threads()} thread(s) each; running {max_workers(study.profile)}")
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[last]}")) as progress:
@@ -190,7 +191,6 @@ def run(args: argparse.Namespace) -> int:
             store = run_study(study, out, workers=args.workers, batch_size=args.batch_size, on_progress=on_progress,
                               executor=executor, force=args.force)
         except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the workers stopped, the records are whole
-            import sys
 
             progress.stop()
             print(exc if str(exc).startswith("interrupted") else "interrupted: the records written so far are kept; "
@@ -201,8 +201,6 @@ def run(args: argparse.Namespace) -> int:
 
     failed = errors(study, store)
     if failed:
-        import sys
-
         print(f"{failed} of {len(study.jobs)} episodes ended in error (the error column of {out / 'results.csv'} "
               "says why); a rerun retries them", file=sys.stderr)
         return 1

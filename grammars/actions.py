@@ -5,6 +5,7 @@ import json
 import math
 from dataclasses import dataclass
 from typing import Any, Union
+import reprlib
 
 __all__ = ["ThrottleAction", "DiscreteAction", "Action", "FT", "RT", "DT", "ParseError", "loads_reply", "show"]
 
@@ -37,7 +38,6 @@ def loads_reply(text: Any, what: str = "reply is") -> Any:
 def show(value: Any, limit: int = 60) -> str:
     """A short repr of a decoded value for an error reason: bounded in length and depth, and never
     raising (a huge int's repr, a deeply nested list's, both would)."""
-    import reprlib
 
     r = reprlib.Repr()
     r.maxlevel, r.maxstring, r.maxother, r.maxlist, r.maxdict = 3, limit, limit, 4, 4
@@ -57,7 +57,6 @@ class ThrottleAction:
     Range is not enforced here (hand-written few-shot replies may exceed 1 and are clamped by
     `serialise`); parsed actions are always in [-1, 1].
     """
-
     throttle: tuple[float, float, float]
     reasoning: str | None = None
 

@@ -39,6 +39,7 @@ from backends.secrets import redact, secrets
 from grammars import DiscreteAction, ThrottleAction
 from grammars import DiscreteAction, ThrottleAction, action_format
 from sim import frames
+from importlib import metadata
 
 DISCRETE_THRESHOLD = 1.0 / 3.0
 COLLAPSE_RULE = "in each episode, a run of consecutive identical coast replies keeps only its first"
@@ -157,8 +158,6 @@ def _commit() -> dict[str, Any]:
 
 
 def _version() -> str | None:
-    from importlib import metadata
-
     try:
         return metadata.version("llm-spacecraft-operator")
     except metadata.PackageNotFoundError:

@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from backends.registry import sha256_file
+from importlib import metadata
+import hashlib
 
 __all__ = ["converter_dir", "fetch_converter", "check_sdist", "converter_digest", "export_adapter",
            "models_toml_block", "ExportError", "OUTTYPES", "SDIST_SHA256", "CONVERTER_SHA256"]
@@ -46,8 +48,6 @@ class ExportError(RuntimeError):
 
 
 def _bindings_version() -> str:
-    from importlib import metadata
-
     try:
         return metadata.version("llama-cpp-python")
     except metadata.PackageNotFoundError:
@@ -65,7 +65,6 @@ def converter_dir(version: str | None = None) -> Path:
 def converter_digest(folder: Path) -> str:
     """The sha256 of a converter folder: of its files' "path\\0sha256\\n" lines, sorted, leaving out
     the `__pycache__` folders Python writes beside the scripts it runs."""
-    import hashlib
 
     h = hashlib.sha256()
     files = [f for f in Path(folder).rglob("*") if f.is_file() and "__pycache__" not in f.relative_to(folder).parts]

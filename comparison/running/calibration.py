@@ -20,6 +20,7 @@ from agent.latency import CostModel, load
 from backends.secrets import redact
 from comparison.running.limits import limit_memory
 from comparison.running.worker import die_with_parent
+import multiprocessing as mp
 
 __all__ = ["calibrate_job", "file_name", "load_for", "prepare", "StudyCostModels"]
 
@@ -71,7 +72,6 @@ def prepare(study: Any, out: str | Path, jobs: list[Any] | None = None,
             on_start: Callable[[str], Any] | None = None) -> "StudyCostModels":
     """Calibrate, one model at a time and before any episode, every cost model `jobs` (default: the
     study's) need and the store lacks; each in its own process under the profile's limits."""
-    import multiprocessing as mp
 
     costs = StudyCostModels(study, Path(out))
     ctx = mp.get_context("spawn")

@@ -43,6 +43,7 @@ from backends.registry import cache_dir
 from backends.registry import resolve_path
 from backends.secrets import secrets
 import backends
+import tempfile
 
 Emit = Callable[[dict[str, Any]], None]
 NOT_APPLICABLE_REMOTE = ["threads", "memory_gib"]  # a served model runs on the server's compute
@@ -197,7 +198,6 @@ def _transcripts(out_dir: str, study: str) -> tuple[Path, Path]:
         (root / "transcripts").mkdir(parents=True, exist_ok=True)
         return root / "transcripts", root
     except OSError:  # a node where the driver's folder cannot exist: keep them in its temp folder
-        import tempfile
 
         root = Path(tempfile.gettempdir()) / "llm-spacecraft-operator" / study
         (root / "transcripts").mkdir(parents=True, exist_ok=True)
