@@ -6,30 +6,30 @@ here (not in the CLI) lets each of them import it without importing the command 
 from __future__ import annotations
 
 from typing import Any
+from agent import games
+from agent.operator import LLMOperator
+from agent.strategies import parse
+import backends
 
 DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
-# An untuned model's strategy when none is named, on every game. pe1: results/paper (README, "The
-# paper's ablations", 3 seeds, the decoder fixed) found the compact facts with the hand-written
-# replies closest, or level with the closest, for each model, at about a quarter of the paper's
-# prompt's new tokens a decision: Qwen2.5-Coder-0.5B 19.3 m (58.0 m closer than on the paper's
-# prompt, p = 0.001), Gemma 3 270M 41.1 m in text mode (3.1 m closer, p = 0.72), SmolLM2-135M
-# (BASE_MODEL) 86.6 m (6.0 m closer, p = 0.87). lbg1 and sb1: no study has ranked the strategies
-# there.
+# An untuned model's strategy when none is named, on every game. pe1: the study that chose it is
+# results/paper (README, "The paper's ablations": the figures, intervals and tests are there and in
+# results/paper/report.md, not here): the compact facts with the hand-written replies flew closest,
+# or level with the closest, for each model, at about a quarter of the paper's prompt's new tokens a
+# decision. lbg1 and sb1: no study has ranked the strategies there.
 DEFAULT_STRATEGY = "compact+fewshot"
 # Reply modes: the grammar makes the call only ("constrained"), a line of free text then the call
 # ("text", the paper's reply shape with the call still valid), or nothing ("free", the tolerant parser).
 MODES = ("constrained", "text", "free")
 # The mode a strategy flies in when none is named: "text" where results/paper found the line of
-# text flies closer than the bare call and never fails (augmented+fewshot, 3 seeds: 132.0 m closer
-# for SmolLM2 and 65.5 m for Gemma, p < 0.001; Qwen's bare call 15.9 m closer, p = 0.54);
-# "constrained" for every other strategy (mixed or unmeasured) and for a tuned model, which was
-# trained on bare calls.
+# text flies closer than the bare call and never fails (augmented+fewshot; README, "The paper's
+# ablations"); "constrained" for every other strategy (mixed or unmeasured) and for a tuned model,
+# which was trained on bare calls.
 DEFAULT_MODES = {"augmented+fewshot": "text"}
 # Where one model's measured mode differs from its strategy's, per (game, model, strategy): on
-# pe1's compact prompt Gemma 3 270M flies 88.4 m closer with the line (p = 0.002), while for
-# SmolLM2 the line is 125.8 m farther (p = 0.14) and for Qwen 3.6 m farther (p = 0.63).
+# pe1's compact prompt Gemma 3 270M flies closer with the line (README, "The paper's ablations").
 MODEL_MODES = {("pe1", "gemma3-270m", "compact+fewshot"): "text"}
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
 
@@ -43,7 +43,6 @@ def default_strategy(game: str = "pe1") -> str:
 def default_mode(strategy: Any, model: str | None = None, game: str = "pe1") -> str:
     """The reply mode `strategy` (a name or a Strategy) flies in when none is named: MODEL_MODES
     for `model` on `game` where a study measured it, else DEFAULT_MODES, else constrained."""
-    from agent.strategies import parse
 
     strat = parse(strategy)
     for (where, who, name), mode in MODEL_MODES.items():
@@ -56,8 +55,6 @@ def default_model(game: str = "pe1", strategy: str | None = None) -> str:
     """The model `agent run` flies when none is named: the tuned DEFAULT_MODEL on pe1 with the
     strategy it was trained for (or none given); the untuned BASE_MODEL for any other prompt or
     game, since a tuned model only knows its own prompt."""
-    import backends
-    from agent.strategies import parse
 
     tuned = backends.load_registry().get(DEFAULT_MODEL)
     if game != "pe1" or tuned is None or not tuned.strategy:
@@ -82,21 +79,14 @@ def build_operator(*, policy: str | None = None, model: str | None = None, backe
     `api_key_env` / `allow_insecure`: the key a `base_url` is sent, and whether over plain http to
     another host (the openai engine); `sha256`: what a model given by path must hash to.
     """
-    from agent import games
-
     game = games.get(game) if game else games.for_scenario(scenario)
     if policy:
-        from agent.policies import make_policy
-
         options = {"episode_timeout": episode_timeout} if policy in ("lambert", "mpc") else {}
         # policy_options: the policy's own knobs
-        return make_policy(policy, game=game.name, **options, **(policy_options or {}))
-    from agent.operator import LLMOperator
-    from agent.strategies import parse
+        return games.make_policy(policy, game=game.name, **options, **(policy_options or {}))
 
     if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r} is not valid; choose from {', '.join(MODES)}")
-    import backends
 
     if model is None:
         model = default_model(game.name, strategy)

@@ -1,4 +1,5 @@
-"""The `agent` command: run, replay, models, compare.
+"""The `agent` command: run, replay, models, and the subcommands of the packages above agent/
+(`compare` from `comparison`, `training`'s, `serve` from `kspserver`), plugged in by entry point.
 
 Every mistake a user can make (unknown scenario, strategy, model or backend, an extra not
 installed, a model not fetched) ends in one line naming the fix and exit status 2, never a
@@ -10,12 +11,32 @@ import argparse
 import json
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGY,
                          DEFAULT_TEXT_CHARS, MODEL_MODES, MODES, build_operator)
-from agent.policies import POLICIES
+from agent.games.base import POLICIES
+from agent import games
+from agent import transcript as tr
+from agent.calibration import for_backend
+from agent.transcript import AppendError, append_line, repair
+from agent.fewshot import FewShotConfigError
+from agent.live import console, results_table, status_line
+from agent.loop import DEFAULT_ACTION_DURATION
+from agent.latency import Latency
+from agent.loop import run_episode
+from agent.plots import plot_run, steps_array
+from agent.strategies import StrategyError
+from backends import BackendError
+from backends.secrets import redact
+from backends.secrets import secrets
+import backends
+import sim
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
 
 COMMANDS_GROUP = "llm_spacecraft_operator.commands"  # entry points adding subcommands (packages above agent/)
 
@@ -30,12 +51,8 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     Each is raised only where a user's input (flags, study and models files, model files,
     servers) is checked; every other exception is a defect of ours and keeps its traceback.
     """
-    from agent.compare.study import StudyError
-    from agent.fewshot import FewShotConfigError
-    from agent.strategies import StrategyError
-    from backends import BackendError
-
-    return (UsageError, StrategyError, FewShotConfigError, StudyError, BackendError)
+    plugged = tuple(err for plugin in _plugins() for err in getattr(plugin, "USER_ERRORS", ()))
+    return (UsageError, StrategyError, FewShotConfigError, BackendError, *plugged)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -43,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="fly episodes with a model or a baseline policy")
-    run.add_argument("--backend", choices=["llamacpp", "hf", "openai"], help="engine (default: the model entry's first)")
+    run.add_argument("--backend", choices=list(backends.BACKENDS), help="engine (default: the model entry's first)")
     run.add_argument("--model", help=f"models.toml name, GGUF path or API model id (default {DEFAULT_MODEL} "
                                       f"on pe1, {BASE_MODEL} on the other games or with another --strategy)")
     run.add_argument("--policy", choices=list(POLICIES), help="fly a baseline or the mpc expert instead of a model")
@@ -101,10 +118,6 @@ def _parser() -> argparse.ArgumentParser:
     v = msub.add_parser("verify", help="check installed models against their sha256")
     v.add_argument("names", nargs="*")
 
-    cmp_ = sub.add_parser("compare", help="run a study (models x strategies x scenarios x seeds) and report")
-    from agent.compare.cli import add_arguments
-
-    add_arguments(cmp_)
     for plugin in _plugins():
         plugin.add_parser(sub)
     return p
@@ -113,15 +126,17 @@ def _parser() -> argparse.ArgumentParser:
 def _plugins() -> list[Any]:
     """Subcommand modules of packages layered above `agent` (e.g. `training`), found by entry point.
 
-    Each module has `add_parser(subparsers)`, whose parsers set `func(args) -> int`; agent never
-    imports those packages itself, so the dependency stays one way.
+    Each module has `add_parser(subparsers)`, whose parsers set `func(args) -> int`, and may name
+    its user-error types in `USER_ERRORS` (one line, exit status 2); agent never imports those
+    packages itself, so the dependency stays one way. Loaded once per process.
     """
-    from importlib import metadata
+    global _PLUGINS
+    if _PLUGINS is None:
+        _PLUGINS = [ep.load() for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name)]
+    return _PLUGINS
 
-    modules = []
-    for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
-        modules.append(ep.load())
-    return modules
+
+_PLUGINS: list[Any] | None = None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,17 +151,12 @@ def main(argv: list[str] | None = None) -> int:
             return _replay(args)
         if args.command == "models":
             return _models(args)
-        if args.command == "compare":
-            from agent.compare.cli import run as compare_run
-
-            return compare_run(args)
         if hasattr(args, "func"):
             return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted: transcripts and finished results are kept", file=sys.stderr)
         return 130
     except _user_errors() as exc:  # one line for the user's mistakes; tracebacks only for our bugs
-        from backends.secrets import redact
 
         print(f"error: {redact(str(exc))}", file=sys.stderr)
         return 2
@@ -176,18 +186,11 @@ def _out_folder(path: Path) -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import sim
-    from agent.live import console, results_table, status_line
-    from agent.loop import check_latency, run_episode
-    from agent.plots import plot_run, steps_array
-    from agent import transcript as tr
-    from backends.secrets import secrets
-
     if args.episodes < 1:
         raise UsageError(f"--episodes {args.episodes}: give at least 1")
     if args.policy and args.model:
         raise UsageError("give --policy or --model, not both")
-    latency = _checked("--latency", check_latency, args.latency)
+    latency = _checked("--latency", Latency.parse, args.latency)
     for flag, value in (("--interval", args.interval), ("--burn", args.burn), ("--timeout", args.timeout),
                         ("--action-duration", args.action_duration)):
         _bound(flag, value, 0, strict=True)
@@ -203,20 +206,16 @@ def _run(args: argparse.Namespace) -> int:
                               text_chars=args.text_chars, api_key_env=args.api_key_env,
                               allow_insecure=args.allow_insecure, sha256=args.sha256)
     out = _out_folder(Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"))
-    from agent.compare.store import AppendError, append_line, repair
-
     repair(out / "results.jsonl")  # a line cut by a killed run: the next one must not glue onto it
     con = console()
     for option in getattr(getattr(operator, "backend", None), "not_applicable", ()):
         con.print(f"note: --{option.replace('_', '-')} does not apply to a remote model (it runs on the server's "
                   "compute); ignored", style="yellow")
     cost_model = None
-    if args.policy and latency == "calibrated":
+    if args.policy and latency.without_model() != latency:
         con.print("a baseline asks no model: under --latency calibrated its decisions cost no mission time")
-        latency = "none"
-    elif latency == "calibrated" or args.cost_model:
-        from agent.compare.calibration import for_backend
-
+        latency = latency.without_model()
+    elif latency.mode == "calibrated" or args.cost_model:
         def announce(path: Path) -> None:
             con.print(f"[yellow]no cost model yet for {operator.backend.model_name} with "
                       f"{operator.backend.threads} thread(s) on this machine: calibrating once (a few minutes; "
@@ -225,21 +224,18 @@ def _run(args: argparse.Namespace) -> int:
         cost_model = _checked("--cost-model", for_backend, operator.backend, path=args.cost_model, on_calibrate=announce)
         con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
-    from agent.loop import DEFAULT_ACTION_DURATION
 
     duration = DEFAULT_ACTION_DURATION if args.action_duration is None else args.action_duration
     for i in range(args.episodes):
         seed = args.seed + i
         folder = _fresh_folder(out / f"{args.scenario}_seed{seed}")
         transcript = folder / "transcript.jsonl"
-        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {latency} -> {folder}")
+        con.print(f"[bold]{operator.name}[/] on {args.scenario}, seed {seed}, latency {latency.value} -> {folder}")
         if args.quiet:
             result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                  latency=latency, on_failure=args.on_failure, transcript=transcript,
                                  scenario=args.scenario, cost_model=cost_model, action_duration=duration)
         else:
-            from rich.live import Live
-
             with Live(console=con, refresh_per_second=8, transient=False) as live:
                 result = run_episode(env, operator, seed=seed, interval=args.interval, burn=args.burn,
                                      latency=latency, on_failure=args.on_failure, transcript=transcript,
@@ -250,7 +246,8 @@ def _run(args: argparse.Namespace) -> int:
             append_line(out / "results.jsonl", tr.to_json_line(result.to_dict()))  # whole, or not at all
         except AppendError as exc:
             raise UsageError(f"{exc}; the transcript {transcript} is kept") from None
-        plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}")
+        plot_run(steps_array(tr.read(transcript)), folder, title=f"{operator.name} - {args.scenario} seed {seed}",
+                 target=games.for_scenario(args.scenario).target)
         results.append(result)
         if result.latency_fit:
             con.print("cost model vs measured latency: " + _fit_line(result.latency_fit))
@@ -280,12 +277,6 @@ def _fresh_folder(base: Path) -> Path:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
-    from agent import transcript as tr
-    from agent.plots import plot_run, steps_array
-
     path = Path(args.transcript)
     if not path.is_file():
         raise UsageError(f"no transcript at {path}; give the transcript.jsonl that `agent run` wrote")
@@ -306,8 +297,6 @@ def _replay(args: argparse.Namespace) -> int:
     con.print(table)
     result = next((r for r in records if r.get("type") == "result"), None)
     if result:
-        from agent import games
-
         if games.for_scenario(header.get("scenario")).name == "pe1":
             con.print({k: result.get(k) for k in ("closest_approach", "closest_approach_time", "closest_approach_speed",
                                                   "closest_approach_continuous", "pursuer_fuel_usage", "weighted_score",
@@ -316,16 +305,13 @@ def _replay(args: argparse.Namespace) -> int:
             con.print({**result.get("metrics", {}), "decisions": result["decisions"], "failures": result["failures"]})
     else:
         con.print("[yellow]no result record: the run was cut short; decisions above are all it made[/]")
-    paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}")
+    paths = plot_run(steps_array(records), args.out or path.parent, title=f"replay of {path.name}",
+                     target=games.for_scenario(header.get("scenario")).target)
     con.print("plots: " + ", ".join(str(p) for p in paths))
     return 0
 
 
 def _models(args: argparse.Namespace) -> int:
-    import backends
-    from rich.console import Console
-    from rich.table import Table
-
     con = Console()
     if args.models_command in (None, "list"):
         table = Table(title="models.toml")
