@@ -18,6 +18,7 @@ import gc
 import hashlib
 import importlib
 import os
+import pickle
 import signal
 import socket
 import sys
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from comparison.running.limits import claim_cores, lift_memory_cap, limit_memory, peak_address_space, peak_rss_mb
+import backends
 from backends.base import is_out_of_memory
 import numpy as np
 
@@ -206,10 +208,6 @@ def _probe_load(job: dict[str, Any], gib: float) -> None:
     dead worker instead of a row with evidence; the child's failure stands for this process's."""
     if not (job.get("model") and gib > 0 and hasattr(os, "fork")):
         return
-    import pickle
-
-    import backends
-
     try:
         if backends.engine_for(job["model"], job["backend"], base_url=job.get("base_url")) != "llamacpp":
             return
