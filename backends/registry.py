@@ -10,6 +10,9 @@ A tuned model is an entry with `base` (another entry, whose fields and file it i
 A re-quantised model is an entry with `quantise_from` (another entry, whose fields it inherits):
 its file is made once, on first use, by llama.cpp's quantiser from that entry's file, into the
 cache folder, and checked by its own `sha256` and `size`.
+A merged model is an entry with `merge_from` (a tuned entry, whose fields but not adapter it
+inherits): its file is made once, on first use, by merging that entry's peft adapter into the
+weights of `merge_into` and quantising (backends.merge), checked like a re-quantised one.
 Every user-facing failure is a BackendError whose one line names the cause and the fix.
 """
 from __future__ import annotations
@@ -29,6 +32,8 @@ from typing import Any, Iterable, Iterator
 
 import backends.engines as engines
 from backends.base import BackendError
+from backends.files import CHUNK, sha256_file
+from backends.merge import merge_adapter
 from backends.quantise import quantise
 
 __all__ = ["ModelEntry", "models_toml_path", "load_registry", "get_entry", "cache_dir", "resolve_path",
@@ -36,7 +41,6 @@ __all__ = ["ModelEntry", "models_toml_path", "load_registry", "get_entry", "cach
            "sha256_file", "path_sha256", "checked_digest", "digest_record", "BACKEND_NAMES"]
 
 BACKEND_NAMES = engines.ENGINES  # the engines models.toml may name (`backends.engines`, registered ones too)
-_CHUNK = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,8 @@ class ModelEntry:
     hf_adapter_sha256: str | None = None
     strategy: str | None = None
     quantise_from: str | None = None
+    merge_from: str | None = None
+    merge_into: str | None = None
     source_file: str = field(default="", compare=False)
 
     @property
@@ -116,6 +122,8 @@ _FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "hf_adapter_sha256": ((str,), "a 64-character hex string (the folder's digest, backends.registry.path_sha256)"),
     "strategy": ((str,), 'a strategy spec such as "tuned" (the one the model was trained for)'),
     "quantise_from": ((str,), "the name of another [models.NAME] entry, whose file llama.cpp re-quantises"),
+    "merge_from": ((str,), "the name of a tuned [models.NAME] entry, whose peft adapter is merged into the weights"),
+    "merge_into": ((str,), "the name of an untuned [models.NAME] entry, whose file's weights the adapter is added to"),
 }
 _REQUIRED = ("backends", "parameters", "context_length", "licence")
 _REQUIRED_LOCAL = ("sha256", "size", "quantisation", "chat_format")
@@ -197,6 +205,42 @@ def _inherit(file: str, name: str, table: dict[str, Any], tables: dict[str, Any]
     return merged
 
 
+def _merged(file: str, name: str, table: dict[str, Any], tables: dict[str, Any]) -> dict[str, Any]:
+    """A merged entry's table over its tuned entry's: everything but the file and the adapter.
+
+    `merge_into` defaults to the file the tuned model's base was re-quantised from (its weights lie
+    off the target type's grid, so the adapter's small change survives quantisation: backends.merge),
+    else to that base itself."""
+    where = f"{file}: [models.{name}]"
+    source = table["merge_from"]
+    if not isinstance(source, str) or source not in tables or source == name:
+        raise BackendError(f"{where} field 'merge_from' names {source!r}, which is not another entry in this file "
+                           f"(entries: {', '.join(n for n in tables if n != name)})")
+    tuned = tables[source]
+    if not isinstance(tuned, dict) or "base" not in tuned or "hf_adapter" not in tuned:
+        raise BackendError(f"{where} field 'merge_from' must name a tuned model with a peft adapter ('base' and "
+                           f"'hf_adapter'), but [models.{source}] has {'no hf_adapter' if isinstance(tuned, dict) and 'base' in tuned else 'no base'}")
+    for key in ("path", "packages", "files", "file", "base", "adapter", "adapter_sha256", "hf_adapter",
+                "hf_adapter_sha256", "quantise_from"):
+        if key in table:
+            raise BackendError(f"{where} field '{key}' is not allowed with 'merge_from' (the file is made from "
+                               f"[models.{source}]'s adapter into the cache folder)")
+    for key in ("quantisation", "sha256", "size"):
+        if key not in table:
+            raise BackendError(f"{where} missing required field '{key}' (an entry with 'merge_from' is a merged "
+                               f"model: name the type and the resulting file's sha256 and size)")
+    resolved = _inherit(file, source, tuned, tables)
+    into = table.get("merge_into") or resolved.get("quantise_from") or tuned["base"]
+    parent = tables.get(into)
+    if not isinstance(parent, dict) or "base" in parent or "merge_from" in parent or "quantise_from" in parent:
+        raise BackendError(f"{where} field 'merge_into' must name an untuned model with a file of its own "
+                           f"(shipped, not made), got {into!r}")
+    dropped = _OWN_FILE_FIELDS + ("description", "notes", "base", "adapter", "adapter_sha256", "hf_adapter",
+                                  "hf_adapter_sha256", "quantise_from")
+    inherited = {k: v for k, v in resolved.items() if k not in dropped}
+    return {**inherited, **table, "merge_into": into}
+
+
 def _entry(file: str, name: str, table: Any, tables: dict[str, Any] | None = None) -> ModelEntry:
     where = f"{file}: [models.{name}]"
     if not isinstance(table, dict):
@@ -213,6 +257,8 @@ def _entry(file: str, name: str, table: Any, tables: dict[str, Any] | None = Non
         table = _inherit(file, name, table, tables or {})
     elif "quantise_from" in table:
         table = _derive(file, name, table, tables or {})
+    elif "merge_from" in table:
+        table = _merged(file, name, table, tables or {})
     for key in _REQUIRED:
         if key not in table:
             raise BackendError(f"{where} missing required field '{key}'")
@@ -224,7 +270,7 @@ def _entry(file: str, name: str, table: Any, tables: dict[str, Any] | None = Non
         for key in _REQUIRED_LOCAL:
             if key not in table:
                 raise BackendError(f"{where} missing required field '{key}' (needed by the {'/'.join(engines.LOCAL)} backends)")
-        if "quantise_from" not in table and ("path" in table) == bool(table.get("files")):
+        if not ("quantise_from" in table or "merge_from" in table) and ("path" in table) == bool(table.get("files")):
             raise BackendError(f"{where} needs exactly one of field 'path' or field 'files'")
         if len(table.get("files", [])) > 1 and "file" not in table:
             raise BackendError(f"{where} missing required field 'file' (the name of the file its {len(table['files'])} parts assemble into)")
@@ -316,7 +362,7 @@ def _entry_dir(entry: ModelEntry) -> Path:
 
 def _target(entry: ModelEntry) -> Path | None:
     """Where the model file is (or will be once fetched); None while its package is absent."""
-    if entry.quantise_from:
+    if entry.quantise_from or entry.merge_from:
         return cache_dir() / entry.file_owner / f"{entry.file_owner}.gguf"
     if entry.path:
         return _relative(entry, entry.path)
@@ -428,14 +474,6 @@ def resolve_path(entry: ModelEntry) -> Path | None:
     return t if t is not None and t.is_file() else None
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(_CHUNK):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _record_path(entry: ModelEntry) -> Path:
     return cache_dir() / ".verified" / f"{entry.file_owner}.json"
 
@@ -507,6 +545,30 @@ def _make_quantised(entry: ModelEntry, *, install: bool = True) -> Path:
     return target
 
 
+def _make_merged(entry: ModelEntry, *, install: bool = True) -> Path:
+    """Make a `merge_from` entry's file: the tuned entry's peft adapter merged into `merge_into`'s
+    file (fetched first) and quantised, atomically, sha256-checked (backends.merge)."""
+    tuned = get_entry(entry.merge_from or "", entry.source_file)
+    into = get_entry(entry.merge_into or "", entry.source_file)
+    peft = hf_adapter_path(tuned)
+    assert peft is not None  # _merged requires the tuned entry's hf_adapter
+    src = Path(fetch_model(into.name, install=install, path=entry.source_file)["path"])
+    target = _target(entry)
+    assert target is not None
+    with _making(target) as tmp:
+        if target.is_file():
+            return target  # another process made it while this one waited (the caller checks it)
+        merge_adapter(src, peft, tmp, entry.quantisation)
+        got = sha256_file(tmp)
+        if got != entry.sha256:
+            raise BackendError(f"model '{entry.name}': merging {tuned.name}'s adapter into {into.name} and quantising "
+                               f"to {entry.quantisation} made sha256 {got}, expected {entry.sha256}; these library "
+                               f"versions merge differently: install the project's pinned ones (scripts/setup.sh) "
+                               f"or update the entry's sha256 and size in {entry.source_file}")
+        os.replace(tmp, target)
+    return target
+
+
 @contextlib.contextmanager
 def _making(target: Path) -> Iterator[Path]:
     """A temp path to write `target` through, held under an exclusive lock: study workers that
@@ -528,12 +590,14 @@ def model_path(entry: ModelEntry) -> Path:
     """The verified local file of `entry`, or a BackendError saying how to get it.
 
     A `quantise_from` entry's file is made here on first use (seconds, no network) when its
-    source's file is installed."""
+    source's file is installed, and a `merge_from` entry's likewise (tens of seconds)."""
     if not entry.is_local:
         raise BackendError(f"model '{entry.name}' is remote ({', '.join(entry.backends)}): it has no local file")
     path = resolve_path(entry)
     if path is None and entry.quantise_from:
         path = _make_quantised(entry, install=False)
+    elif path is None and entry.merge_from:
+        path = _make_merged(entry, install=False)
     if path is None:
         where = _target(entry)
         raise BackendError(f"model '{entry.name}' is not installed (no file at {where or 'its package'}); "
@@ -588,7 +652,7 @@ def _assemble(entry: ModelEntry, target: Path) -> None:
         with open(tmp, "wb") as out:
             for p in parts:
                 with open(p, "rb") as f:
-                    while block := f.read(_CHUNK):
+                    while block := f.read(CHUNK):
                         h.update(block)
                         out.write(block)
             out.flush()
@@ -614,7 +678,7 @@ def fetch_model(name: str, *, install: bool = True, path: str | Path | None = No
         try:
             _check(entry, target)
         except BackendError:
-            if len(entry.files) <= 1 and not entry.quantise_from:
+            if len(entry.files) <= 1 and not (entry.quantise_from or entry.merge_from):
                 raise  # a file we do not own: do not delete it
             target.unlink()
         else:
@@ -622,8 +686,8 @@ def fetch_model(name: str, *, install: bool = True, path: str | Path | None = No
             return {"name": name, "path": str(target), "fetched": False, "verified": True}
     if entry.path:
         raise BackendError(f"model '{name}' file {target} does not exist; put the file there or fix field 'path' in {entry.source_file}")
-    if entry.quantise_from:
-        target = _make_quantised(entry, install=install)
+    if entry.quantise_from or entry.merge_from:
+        target = (_make_quantised if entry.quantise_from else _make_merged)(entry, install=install)
         _check(entry, target, force=True)
         adapter_path(entry, force=True)
         return {"name": name, "path": str(target), "fetched": True, "verified": True}

@@ -45,13 +45,14 @@ def env(tmp_path, monkeypatch):
     return toml, data, paths
 
 
-def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_ones_and_the_tuned_ones(monkeypatch):
+def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_tuned_and_merged_ones(monkeypatch):
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
                          "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gpt-3.5-turbo", "gpt-4o-mini",
                          "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
-                         "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger"]
+                         "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger",
+                         "smollm2-135m-q4_0-mpc-dagger-merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged"]
     keys = reg["smollm2-135m-mpc-discrete"]  # the keys adapter, trained on the Q4_1 file
     assert keys.base == "smollm2-135m" and keys.strategy == "tuned+discrete"
     assert keys.adapter.endswith("smollm2-135m-mpc-discrete.gguf") and len(keys.adapter_sha256) == 64
@@ -140,7 +141,7 @@ def test_unknown_model_name(env):
      "[models.tiny] unknown field 'thread' (known fields: description, backends, parameters, context_length, "
      "licence, path, packages, no_deps, files, file, sha256, size, quantisation, chat_format, threads, n_ctx, "
      "model, base_url, api_key_env, notes, base, adapter, adapter_sha256, hf_adapter, hf_adapter_sha256, strategy, "
-     "quantise_from)"),
+     "quantise_from, merge_from, merge_into)"),
     (lambda t: t.replace('parameters = "1K"\n', ""), "[models.tiny] missing required field 'parameters'"),
     (lambda t: t.replace("context_length = 128", 'context_length = "128"'),
      "[models.tiny] field 'context_length' must be an integer, got string '128'"),
@@ -393,3 +394,126 @@ def test_a_study_worker_flying_the_drivers_copy_of_models_toml_still_finds_the_a
     copy = Path(os.environ["LSO_MODELS_TOML"])
     assert copy != toml and copy.read_text() == driver_text  # the driver's entries, not the edited file
     assert backends.adapter_path(get_entry("tiny-tuned")) == adapter
+
+
+MERGED = """
+[models.small]
+backends = ["llamacpp", "hf"]
+path = "{src}"
+sha256 = "{sha}"
+size = {size}
+parameters = "135M"
+quantisation = "Q4_1"
+context_length = 8192
+chat_format = "gguf"
+licence = "Apache-2.0"
+
+[models.small-q4_0]
+quantise_from = "small"
+quantisation = "Q4_0"
+sha256 = "{q_sha}"
+size = {q_size}
+
+[models.small-q4_0-tuned]
+base = "small-q4_0"
+adapter = "{adapter}"
+adapter_sha256 = "{adapter_sha}"
+hf_adapter = "{hf_adapter}"
+hf_adapter_sha256 = "{hf_sha}"
+strategy = "tuned+discrete"
+
+[models.small-q4_0-tuned-merged]
+merge_from = "small-q4_0-tuned"
+quantisation = "Q4_0"
+sha256 = "{m_sha}"
+size = {m_size}
+"""
+DAGGER_MERGED = "smollm2-135m-q4_0-mpc-dagger-merged"
+
+
+@pytest.fixture()
+def merged(tmp_path, monkeypatch):
+    """A private models.toml whose merged entry is made from the real SmolLM2 file and the default's adapter."""
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    shipped, made = get_entry("smollm2-135m-q4_0-mpc-dagger"), get_entry(DAGGER_MERGED)
+    src = backends.registry.model_path(get_entry("smollm2-135m"))
+    monkeypatch.setenv("LSO_MODEL_CACHE", str(tmp_path / "cache"))
+    toml = tmp_path / "models.toml"
+    text = MERGED.format(src=src, sha=get_entry("smollm2-135m").sha256, size=src.stat().st_size,
+                         q_sha=SMOLLM2_Q4_0[0], q_size=SMOLLM2_Q4_0[1], adapter=backends.adapter_path(shipped),
+                         adapter_sha=shipped.adapter_sha256, hf_adapter=hf_adapter_path(shipped),
+                         hf_sha=shipped.hf_adapter_sha256, m_sha=made.sha256, m_size=made.size)
+    toml.write_text(text)
+    monkeypatch.setenv("LSO_MODELS_TOML", str(toml))
+    return toml, text
+
+
+def test_the_shipped_merged_entries_inherit_their_tuned_model_but_not_its_adapter(monkeypatch):
+    monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
+    for name, tuned, into in ((DAGGER_MERGED, "smollm2-135m-q4_0-mpc-dagger", "smollm2-135m"),
+                              ("qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete",
+                               "qwen2.5-coder-0.5b")):
+        entry = get_entry(name)
+        assert (entry.merge_from, entry.merge_into, entry.quantisation) == (tuned, into, "Q4_0")
+        # merged into the Q4_1 / Q4_K_M file the Q4_0 base was made from, not into the Q4_0 file
+        assert get_entry(tuned).quantise_from == into
+        assert (entry.strategy, entry.base, entry.adapter, entry.hf_adapter) == ("tuned+discrete", None, None, None)
+        assert entry.file_owner == name and entry.chat_format == get_entry(tuned).chat_format
+
+
+def test_merge_from_makes_one_file_with_the_registered_sha256_that_flies_without_an_adapter(merged):
+    import gguf
+
+    entry = get_entry("small-q4_0-tuned-merged")
+    assert entry.merge_into == "small"  # the default: the file the tuned model's Q4_0 base was made from
+    made = backends.registry.model_path(entry)  # no fetch asked for: made on first use (one thread, float32)
+    assert made == cache_dir() / "small-q4_0-tuned-merged" / "small-q4_0-tuned-merged.gguf"
+    assert backends.registry.sha256_file(made) == entry.sha256 and made.stat().st_size == entry.size
+    tensors = gguf.GGUFReader(str(made)).tensors
+    assert {t.tensor_type.name for t in tensors if t.name.endswith("attn_q.weight")} == {"Q4_0"}
+    assert not any("lora" in t.name for t in tensors)
+    assert sorted(p.name for p in made.parent.iterdir()) == [".small-q4_0-tuned-merged.gguf.lock",
+                                                             "small-q4_0-tuned-merged.gguf"]  # no partial, no f32
+    b = backends.load("small-q4_0-tuned-merged", threads=1)
+    try:
+        assert b.describe().get("adapter") is None
+        from agent.operator import LLMOperator
+        op = LLMOperator(b, entry.strategy)
+        user = "t 20; d 2383; you move 24.1 forward, 1.6 left, 0.2 down; closest in 96s: d1 138, evader 0.05 forward, 1 right, 0.03 up"
+        d = b.decide([{"role": "system", "content": op.conversation.system}, {"role": "user", "content": user}], op.format)
+        assert d.action is not None and d.forced_tokens == 15 and d.completion_tokens == 18
+    finally:
+        b.close()
+
+
+def test_merge_from_with_another_sha256_says_so_and_leaves_no_file(merged):
+    toml, text = merged
+    entry_sha = get_entry("small-q4_0-tuned-merged").sha256
+    toml.write_text(text.replace(entry_sha, "0" * 64))
+    with pytest.raises(BackendError) as err:
+        backends.fetch_model("small-q4_0-tuned-merged")
+    message = str(err.value)
+    assert message.startswith("model 'small-q4_0-tuned-merged': merging small-q4_0-tuned's adapter into small and "
+                              f"quantising to Q4_0 made sha256 {entry_sha}, expected {'0' * 64}")
+    folder = cache_dir() / "small-q4_0-tuned-merged"
+    assert [p.name for p in folder.iterdir() if not p.name.startswith(".")] == []
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('merge_from = "small-q4_0-tuned"', 'merge_from = "small-q4_0"'),
+     "[models.small-q4_0-tuned-merged] field 'merge_from' must name a tuned model with a peft adapter"),
+    (lambda t: t.replace('merge_from = "small-q4_0-tuned"', 'merge_from = "small-tuned"'),
+     "[models.small-q4_0-tuned-merged] field 'merge_from' names 'small-tuned', which is not another entry"),
+    (lambda t: t.replace('merge_from = "small-q4_0-tuned"', 'merge_from = "small-q4_0-tuned"\nadapter = "x.gguf"'),
+     "[models.small-q4_0-tuned-merged] field 'adapter' is not allowed with 'merge_from'"),
+    (lambda t: t.replace('merge_from = "small-q4_0-tuned"', 'merge_from = "small-q4_0-tuned"\nmerge_into = "small-q4_0"'),
+     "[models.small-q4_0-tuned-merged] field 'merge_into' must name an untuned model with a file of its own"),
+    (lambda t: t.replace('merge_from = "small-q4_0-tuned"\nquantisation = "Q4_0"\n', 'merge_from = "small-q4_0-tuned"\n'),
+     "[models.small-q4_0-tuned-merged] missing required field 'quantisation' (an entry with 'merge_from' is a merged model"),
+])
+def test_malformed_merged_entry_names_the_field(merged, edit, message):
+    toml, text = merged
+    toml.write_text(edit(text))
+    with pytest.raises(BackendError) as err:
+        load_registry()
+    assert message in str(err.value)

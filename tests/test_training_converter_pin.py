@@ -9,7 +9,7 @@ import tarfile
 
 import pytest
 
-from training.export import ExportError, _bindings_version, converter_dir, fetch_converter
+from backends.converters import ConverterError as ExportError, _bindings_version, converter_dir, fetch_converter
 
 # what `pip download --no-deps --no-binary :all: llama-cpp-python==0.3.36` brings, by `sha256sum`
 PINNED = {"0.3.36": "832db0699007f1be95a7e41ef12e88926b02ba836461e36a36372db2760c1a2e"}

@@ -157,7 +157,7 @@ def resolve_model(job: dict[str, Any], driver: dict[str, Any]) -> bool:
     registry = backends.load_registry()
     if name in registry:
         entry = registry[name]
-        if resolve_path(entry) is None and not entry.packages and not entry.quantise_from:
+        if resolve_path(entry) is None and not entry.packages and not (entry.quantise_from or entry.merge_from):
             raise BackendError(f"model '{name}' has no file on {host} (its entry's path is {entry.path}) and names no "
                                f"packages to fetch it from; put the file at that path on every machine that runs the study")
         backends.fetch_model(name)  # idempotent: installs what is missing, checks the sha256
