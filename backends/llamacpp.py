@@ -6,6 +6,11 @@ Two decoding paths, same prompt and same grammar language:
   forces (`{"throttle": [`, `, `, `]}`, the rest of a word) is appended without sampling, in the
   same batch as the next evaluation; at a real choice only the grammar's allowed tokens are
   compared (cached masks, backends.constrain).
+- impl="llguidance": the same loop with llguidance (the constraint engine inside llama.cpp) in place
+  of ours: its forced tokens (`compute_ff_tokens`, which leaves a run's last token open where a
+  longer one could follow, as ours does) and its token masks. On SmolLM2 it writes the same 221
+  of 221 greedy replies as ours and spends 2.5 ms of each decision against ours' 1.2 ms
+  (`make bench`, backend suite), so ours stays the default; this path keeps the comparison live.
 - impl="baseline": `create_chat_completion(grammar=LlamaGrammar)`, the plain path the issue
   measured, kept so the benchmark can show the ratio in one run.
 """
@@ -16,6 +21,7 @@ import ctypes
 import io
 import os
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -34,7 +40,7 @@ except ImportError as exc:  # pragma: no cover - depends on the install
 
 __all__ = ["LlamaCppBackend"]
 
-IMPLS = ("fast", "baseline")
+IMPLS = ("fast", "llguidance", "baseline")
 
 
 class LlamaCppBackend(Backend):
@@ -92,6 +98,9 @@ class LlamaCppBackend(Backend):
         self._constraints: dict[tuple, TokenConstraint] = {}
         self._grammars: dict[tuple, LlamaGrammar] = {}
         self._eog = {t for t in range(self.llm.n_vocab()) if llama_cpp.llama_vocab_is_eog(self.vocab, t)}
+        self._eog_ids = np.array(sorted(self._eog), dtype=np.int64)
+        self._llg: Any = None  # llguidance's tokenizer for this vocabulary (impl="llguidance"), made on first use
+        self._llg_grammars: dict[tuple, str] = {}
 
     # --- Backend interface ----------------------------------------------------------------------
     @property
@@ -266,6 +275,8 @@ class LlamaCppBackend(Backend):
         batch = tokens[cached:]
         if self.mode == "free":
             text, n_gen, n_forced, truncated = self._free_loop(batch, max_tokens, temperature, rng)
+        elif self.impl == "llguidance":
+            text, n_gen, n_forced, truncated = self._llguidance_loop(batch, fmt, max_tokens, temperature, rng)
         else:
             text, n_gen, n_forced, truncated = self._constrained_loop(batch, fmt, max_tokens, temperature, rng)
         action, error = parse_reply(fmt, text, free=self.mode == "free")
@@ -308,6 +319,52 @@ class LlamaCppBackend(Backend):
             state = force(tc.advance(state, tok))
         # forced tail tokens are not evaluated: nothing reads their logits (the cache simply ends earlier)
         return "".join(parts), n_gen + n_forced, n_forced, False
+
+    def _llguidance_loop(self, batch: list[int], fmt: ActionFormat, max_tokens: int, temperature: float,
+                         rng: np.random.Generator) -> tuple[str, int, int, bool]:
+        """`_constrained_loop` with llguidance's matcher for the grammar (the same GBNF text)."""
+        try:
+            import llguidance
+            import llguidance.llamacpp
+        except ImportError:
+            raise BackendError("impl='llguidance' needs llguidance: pip install 'llguidance==1.9.1'") from None
+        if self._llg is None:
+            with warnings.catch_warnings():  # it reads each token's attributes by a name llama-cpp-python deprecates
+                warnings.simplefilter("ignore", DeprecationWarning)
+                self._llg = llguidance.llamacpp.lltokenizer_from_vocab(self.vocab)  # ~0.4 s, once
+        grammar = self._llg_grammars.get(fmt.key)
+        if grammar is None:
+            grammar = self._llg_grammars[fmt.key] = llguidance.grammar_from("gbnf", fmt.gbnf)
+        matcher = llguidance.LLMatcher(self._llg, grammar)
+        n_vocab = self.llm.n_vocab()
+        mask = np.zeros((n_vocab + 31) // 32, dtype=np.int32)
+        out: list[int] = []
+        n_gen = n_forced = 0
+        while True:
+            forced = matcher.compute_ff_tokens()
+            if forced:
+                matcher.consume_tokens(forced)
+                batch.extend(forced)
+                out.extend(forced)
+                n_forced += len(forced)
+            if matcher.is_error():
+                raise BackendError(f"llguidance stopped the reply: {matcher.get_error()}")
+            if matcher.is_stopped():
+                break
+            matcher.unsafe_compute_mask_ptr(mask.ctypes.data, mask.nbytes)
+            ids = np.flatnonzero(np.unpackbits(mask.view(np.uint8), bitorder="little")[:n_vocab])
+            ids = ids[~np.isin(ids, self._eog_ids)]
+            if not len(ids):  # only the end of the reply is left (its forced tail is not evaluated)
+                break
+            if n_gen >= max_tokens:
+                return self.llm.detokenize(out).decode("utf-8", "replace"), n_gen, n_forced, True
+            self.llm.eval(batch)
+            tok = self._choose(self._logits(), ids, temperature, rng)
+            matcher.consume_token(tok)
+            out.append(tok)
+            batch = [tok]
+            n_gen += 1
+        return self.llm.detokenize(out).decode("utf-8", "replace"), n_gen + n_forced, n_forced, False
 
     def _free_loop(self, batch: list[int], max_tokens: int, temperature: float,
                    rng: np.random.Generator) -> tuple[str, int, int, bool]:

@@ -38,7 +38,7 @@ def merge_adapter(base_gguf: str | Path, peft_dir: str | Path, out: str | Path, 
         from transformers import AutoModelForCausalLM, AutoTokenizer
     except ImportError as exc:
         raise BackendError(f"merging an adapter needs torch, transformers and peft ({exc.name} is missing): "
-                           "pip install 'llm-spacecraft-operator[hf]'") from None
+                           "pip install 'llm-spacecraft-operator[hf,train]'") from None
     base_gguf, out = Path(base_gguf), Path(out)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one summation order: the same bytes on every machine and run

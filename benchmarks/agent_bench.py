@@ -71,7 +71,7 @@ def bench(model: str, strategy: str, obs: list[Any], threads: int | None = None)
 def missing(model: str) -> str | None:
     """None when `model` can fly here without a download; else the one line saying which model's
     file is not installed and how to fetch it. A tuned model flies its base's file, and a re-quantised
-    one is made on first use from its source's: the first of that chain with a file decides."""
+    or merged one is made on first use from its source's: the first of that chain with a file decides."""
     from backends import get_entry
     from backends.registry import resolve_path
 
@@ -80,10 +80,10 @@ def missing(model: str) -> str | None:
         return None
     owner = get_entry(entry.file_owner)
     while resolve_path(owner) is None:
-        if not owner.quantise_from:
+        if not (owner.quantise_from or owner.merge_into):
             what = "it is" if owner.name == model else f"it needs {owner.name}, which is"
             return f"skipped {model}: {what} not installed; fetch it with `agent models fetch {owner.name}`"
-        owner = get_entry(owner.quantise_from)
+        owner = get_entry(owner.quantise_from or owner.merge_into or "")
     return None
 
 

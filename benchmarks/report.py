@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import time
 
-SUITES = ("sim", "server", "backend", "agent", "expert")
+SUITES = ("sim", "server", "backend", "agent", "decision", "expert")
 OPT_IN = ("training",)  # minutes of CPU: only when named (`python -m benchmarks training`)
 
 
@@ -44,6 +44,11 @@ def main(argv: list[str]) -> int:
 
         print("== operator: decisions along a flown trajectory, real strategy prompts ==")
         print(agent_bench.format_table(agent_bench.run()) + "\n")
+    if "decision" in suites:
+        from benchmarks import decision_bench
+
+        print("== decisions on one thread: today's path, llguidance, merged adapters, Q4_0 (PE1 E1-E4 I3) ==")
+        print(decision_bench.format_table(decision_bench.run()) + "\n")
     if "expert" in suites:
         from benchmarks import expert_bench
 

@@ -158,3 +158,24 @@ def test_a_longer_line_of_text_costs_no_more_token_table_memory(model):
         return sum({id(a): a.nbytes for a in tc._allowed.values()}.values())
 
     assert table_bytes(512) == table_bytes(256)
+
+
+def test_llguidance_writes_the_same_replies_as_our_engine_minus_signs_and_reasoning_included(model, prompts):
+    """impl="llguidance" swaps our constraint engine for llguidance's on the same GBNF: at
+    temperature 0 every reply (numbers with signs, discrete words, a reasoning string, and the
+    copied negatives that once broke our decoder) is the same text. llguidance may spell a reply
+    with one token more than ours (2 of these 13, both `{"throttle": [1.0, 1.0, 1.0]}`), never fewer."""
+    llg = backends.load(MODEL, impl="llguidance", n_ctx=2048)
+    try:
+        cases = [(p, action_format("apply_throttle")) for p in prompts[:6]]
+        cases += [(p, action_format("perform_action")) for p in prompts[6:9]]
+        cases += [(p, action_format("apply_throttle", reasoning=True, reasoning_max_chars=60)) for p in prompts[9:11]]
+        cases += [(_copy_prompt(t), action_format("apply_throttle")) for t in ("[-0.54, 0.84, 0.0]", "[-1, 0.5, -0.25]")]
+        for conversation, fmt in cases:
+            ours, theirs = model.decide(conversation, fmt, max_tokens=96), llg.decide(conversation, fmt, max_tokens=96)
+            assert theirs.action is not None, (theirs.text, theirs.error)
+            assert theirs.text == ours.text
+            assert ours.completion_tokens <= theirs.completion_tokens <= ours.completion_tokens + 1
+        assert tuple(theirs.action.throttle) == (-1.0, 0.5, -0.25)
+    finally:
+        llg.close()

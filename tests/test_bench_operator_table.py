@@ -21,3 +21,13 @@ def test_a_tuned_model_whose_base_is_not_installed_is_skipped_in_one_line(tmp_pa
         ("smollm2-135m-mpc-discrete", "tuned+discrete", 1, "2/2")]
     assert rows[0]["p50_ms"] > 0
     assert "<- goal" in agent_bench.format_table(rows)  # the table still prints with its goal beside it
+
+
+def test_a_merged_model_is_missing_only_when_the_file_it_is_merged_into_is(tmp_path, monkeypatch):
+    """The decision table (benchmarks.decision_bench) flies the merged models; a merged file is made
+    on first use from the file its adapter is merged into, so only that file's absence skips it."""
+    monkeypatch.setenv("LSO_MODEL_CACHE", str(tmp_path / "cache"))
+    assert agent_bench.missing("smollm2-135m-q4_0-mpc-dagger-merged") is None  # SmolLM2's package is installed
+    assert agent_bench.missing("qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged") == (
+        "skipped qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged: it needs qwen2.5-coder-0.5b, which is not installed; "
+        "fetch it with `agent models fetch qwen2.5-coder-0.5b`")
