@@ -11,7 +11,7 @@ from agent.operator import LLMOperator
 from agent.strategies import parse
 import backends
 
-DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger"  # pe1: the tuned model that flies best within the demo's time
+DEFAULT_MODEL = "smollm2-135m-q4_0-mpc-dagger-merged"  # pe1: the tuned model that flies best, its adapter merged (faster)
 BASE_MODEL = "smollm2-135m"  # an untuned model's default: another game, or another --strategy
 DEFAULT_SCENARIO = "pe1_e3_i3"
 # An untuned model's strategy when none is named, on every game. pe1: the study that chose it is

@@ -21,7 +21,10 @@ STRATEGIES = ("augmented", "compact")
 # Qwen2.5-Coder-0.5B.
 TUNED_GOALS_MS = {"smollm2-135m-mpc-discrete": 400.0, "smollm2-135m-q4_0-mpc-discrete": 400.0,
                   "smollm2-135m-q4_0-mpc-dagger": 400.0,
-                  "qwen2.5-coder-0.5b-q4_0-mpc-discrete": 1000.0}
+                  "qwen2.5-coder-0.5b-q4_0-mpc-discrete": 1000.0,
+                  # merged adapters (issue 31's goals: 150 ms and 400 ms)
+                  "smollm2-135m-q4_0-mpc-dagger-merged": 150.0,
+                  "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged": 400.0}
 
 
 def observations(n: int, scenario: str = "pe1_e3_i3") -> list[Any]:

@@ -109,8 +109,9 @@ def test_agent_run_flies_the_shipped_tuned_model_on_pe1_and_the_base_model_for_a
     import backends
 
     entry = backends.load_registry()[DEFAULT_MODEL]
-    assert entry.base == "smollm2-135m-q4_0" and entry.quantise_from == BASE_MODEL  # the base file as Q4_0
-    assert entry.strategy == "tuned+discrete" and entry.adapter
+    # the DAgger adapter merged into the base's Q4_1 weights, as one Q4_0 file
+    assert entry.merge_from == "smollm2-135m-q4_0-mpc-dagger" and entry.merge_into == BASE_MODEL
+    assert entry.strategy == "tuned+discrete" and entry.quantisation == "Q4_0" and not entry.adapter
     assert default_model("pe1") == default_model("pe1", "tuned+discrete") == DEFAULT_MODEL
     assert default_model("pe1", "compact+fewshot") == BASE_MODEL  # a tuned model only knows its own prompt
     assert default_model("lbg1") == default_model("sb1") == BASE_MODEL  # tuned on pe1 only
