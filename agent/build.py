@@ -32,6 +32,17 @@ DEFAULT_MODES = {"augmented+fewshot": "text"}
 # pe1's compact prompt Gemma 3 270M flies closer with the line (README, "The paper's ablations").
 MODEL_MODES = {("pe1", "gemma3-270m", "compact+fewshot"): "text"}
 DEFAULT_TEXT_CHARS = 160  # "text" mode: longest line before the call (each character costs decode time)
+DEFAULT_INTERVAL = 5.0  # seconds between decisions: the paper's agent, and what every study flies unless it says
+# Where a study found a model flies closer deciding more often: the merged default decides in about
+# 110 ms (charged), and asked every 1 s it flies PE1 E1-E4 I3 at 5.1 m against 7.0 m every 5 s
+# (results/interval-1s and results/finetune, 20 seeds; README, "Faster decisions on one thread").
+MODEL_INTERVALS = {DEFAULT_MODEL: 1.0}
+
+
+def default_interval(model: str | None) -> float:
+    """Seconds between decisions when --interval is not given: MODEL_INTERVALS for `model` (a
+    models.toml name) where a study measured it, else DEFAULT_INTERVAL (baselines included)."""
+    return MODEL_INTERVALS.get(model or "", DEFAULT_INTERVAL)
 
 
 def default_strategy(game: str = "pe1") -> str:

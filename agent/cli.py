@@ -15,8 +15,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from agent.build import (BASE_MODEL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGY,
-                         DEFAULT_TEXT_CHARS, MODEL_MODES, MODES, build_operator)
+from agent.build import (BASE_MODEL, DEFAULT_INTERVAL, DEFAULT_MODEL, DEFAULT_MODES, DEFAULT_SCENARIO, DEFAULT_STRATEGY,
+                         DEFAULT_TEXT_CHARS, MODEL_INTERVALS, MODEL_MODES, MODES, build_operator, default_interval)
 from agent.games.base import POLICIES
 from agent import games
 from agent import transcript as tr
@@ -84,7 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--cost-model", metavar="FILE",
                      help="cost model JSON for --latency calibrated (default: the user cache, calibrated once if missing); "
                           "with another --latency it only predicts, and the results say how well")
-    run.add_argument("--interval", type=float, default=5.0, help="seconds between decisions (default %(default)s)")
+    run.add_argument("--interval", type=float, help=f"seconds between decisions (default {MODEL_INTERVALS[DEFAULT_MODEL]:g} "
+                     f"for {DEFAULT_MODEL}, else {DEFAULT_INTERVAL:g})")
     run.add_argument("--burn", type=float, default=None, help="longest a command fires, seconds (default: until the next)")
     run.add_argument("--action-duration", type=float, default=None,
                      help="seconds each KSPDG step holds a command (burn_vec[3]); KSPDG samples its closest approach "
@@ -194,6 +195,7 @@ def _run(args: argparse.Namespace) -> int:
     for flag, value in (("--interval", args.interval), ("--burn", args.burn), ("--timeout", args.timeout),
                         ("--action-duration", args.action_duration)):
         _bound(flag, value, 0, strict=True)
+    interval_given = args.interval
     for flag, value, least in (("--temperature", args.temperature, 0), ("--threads", args.threads, 1),
                                ("--n-ctx", args.n_ctx, 256), ("--max-tokens", args.max_tokens, 1)):
         _bound(flag, value, least)
@@ -224,6 +226,8 @@ def _run(args: argparse.Namespace) -> int:
         cost_model = _checked("--cost-model", for_backend, operator.backend, path=args.cost_model, on_calibrate=announce)
         con.print(f"cost model: {cost_model.describe()}", soft_wrap=True)
     results = []
+    if interval_given is None:
+        args.interval = default_interval(None if args.policy else getattr(operator.backend, "model_name", None))
 
     duration = DEFAULT_ACTION_DURATION if args.action_duration is None else args.action_duration
     for i in range(args.episodes):

@@ -8,9 +8,10 @@ Two decoding paths, same prompt and same grammar language:
   compared (cached masks, backends.constrain).
 - impl="llguidance": the same loop with llguidance (the constraint engine inside llama.cpp) in place
   of ours: its forced tokens (`compute_ff_tokens`, which leaves a run's last token open where a
-  longer one could follow, as ours does) and its token masks. On SmolLM2 it writes the same 221
-  of 221 greedy replies as ours and spends 2.5 ms of each decision against ours' 1.2 ms
-  (`make bench`, backend suite), so ours stays the default; this path keeps the comparison live.
+  longer one could follow, as ours does) and its token masks. On the tuned SmolLM2 it writes the
+  same 48 of 48 greedy replies as ours and spends 4.1 ms of a decision outside the model against
+  ours' 1.8 ms (`make bench`, decision table, one run), so ours stays the default; this path keeps
+  the comparison live.
 - impl="baseline": `create_chat_completion(grammar=LlamaGrammar)`, the plain path the issue
   measured, kept so the benchmark can show the ratio in one run.
 """

@@ -96,3 +96,13 @@ def test_the_committed_study_still_supports_the_defaults():
             assert test.difference < 0 or test.p_value > 0.05, (model, test)
     assert any(failures(cells[(m, paper, "free")]) > 0 for m in models)
     assert all(failures(cells[(m, s, mode)]) == 0 for m, s, mode in screen if mode != "free")
+
+
+def test_the_default_model_decides_every_second_and_everything_else_every_five():
+    """results/interval-1s: the merged default flies PE1 E1-E4 I3 closer asked every 1 s (5.1 m
+    against 7.0 m every 5 s); nothing else was measured at another interval, so it keeps the paper's 5 s."""
+    from agent.build import DEFAULT_INTERVAL, default_interval
+
+    assert default_interval(DEFAULT_MODEL) == 1.0
+    assert default_interval(BASE_MODEL) == default_interval("smollm2-135m-q4_0-mpc-dagger") == DEFAULT_INTERVAL == 5.0
+    assert default_interval(None) == 5.0  # a baseline policy

@@ -55,3 +55,19 @@ def test_the_headless_kspdg_table_is_the_committed_records():
     made = module.table()
     assert made.count("\n") >= 2, "no records under results/kspdg-headless"
     assert made in README
+
+
+def test_the_speed_tables_are_the_committed_records():
+    """The README's merged-against-adapter and decision-interval tables (issue 31) are what
+    scripts/speed_tables.py makes from results/finetune, results/interval-2s and results/interval-1s."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "speed_tables.py"
+    spec = importlib.util.spec_from_file_location("speed_tables", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for table in (module.merged_table(), module.interval_table()):
+        rows = [ln for ln in table.splitlines() if ln.startswith("| ") and "seeds" not in ln]
+        assert len(rows) >= 2
+        for line in rows:
+            assert line in README, line
