@@ -20,6 +20,7 @@ in models.toml).
 """
 from __future__ import annotations
 
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -40,6 +41,10 @@ def merge_adapter(base_gguf: str | Path, peft_dir: str | Path, out: str | Path, 
         raise BackendError(f"merging an adapter needs torch, transformers and peft ({exc.name} is missing): "
                            "pip install 'llm-spacecraft-operator[hf,train]'") from None
     base_gguf, out = Path(base_gguf), Path(out)
+    # a merge killed midway leaves its work folder (2.5 GB of float32 for the 0.5B): the caller holds
+    # the target's lock (backends.registry._making), so any left here is stale
+    for stale in out.parent.glob(".merge-*"):
+        shutil.rmtree(stale, ignore_errors=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one summation order: the same bytes on every machine and run
     try:
