@@ -1,16 +1,16 @@
 """A tuned model as one GGUF file: its LoRA adapter merged into the weights, then quantised.
 
 Why: llama.cpp applies a LoRA adapter as extra matrix products beside every weight it adapts (210
-of them for SmolLM2's r=16 adapter), which costs a tuned SmolLM2-135M about a fifth of each
-decision on one thread (144 against 116 ms p50 on the same prompts). Merged, the file runs at
-the speed of its base.
+of them for SmolLM2's r=16 adapter), which costs a tuned SmolLM2-135M about a quarter of each
+decision on one thread (158 against 121 ms p50 merged, `make bench`'s decision table). Merged, the
+file runs at the speed of its base.
 
 Why merge into the file the base was re-quantised from: the adapters were trained on the Q4_0
 weights, but their change to each weight is far smaller than a Q4_0 step, so re-quantising
 "Q4_0 + adapter" to Q4_0 rounds most of it away (32 of 221 greedy replies the same as the
-adapter's, in one measurement). Added to the Q4_1 (or Q4_K_M) weights the Q4_0 file was made
-from, which lie off the Q4_0 grid, the change survives the rounding on average (177 of 221 the
-same). `backends.registry` chooses that file by default (`merge_into`).
+adapter's, in a one-off comparison on one episode's prompts, not kept). Added to the Q4_1 (or
+Q4_K_M) weights the Q4_0 file was made from, which lie off the Q4_0 grid, the change survives the
+rounding on average (177 of 221 the same there; 42 of 48 in `make bench`'s decision table). `backends.registry` chooses that file by default (`merge_into`).
 
 The steps are library code end to end: transformers de-quantises the GGUF (`gguf_file=`), peft
 merges (`merge_and_unload`), llama.cpp's own `convert_hf_to_gguf.py` writes an f32 GGUF

@@ -153,25 +153,35 @@ def _is_sha(v: str) -> bool:
 _OWN_FILE_FIELDS = ("path", "packages", "no_deps", "files", "file", "sha256", "size", "quantisation")
 
 
+def _made_from(where: str, name: str, field_: str, table: dict[str, Any], tables: dict[str, Any],
+               forbidden: tuple[str, ...], made: str, kind: str) -> str:
+    """The checks every entry whose file is made from another's shares (`quantise_from`,
+    `merge_from`): the field names another entry, the file's own source fields are absent, and the
+    made file's type, sha256 and size are given. Returns the entry it names."""
+    source = table[field_]
+    if not isinstance(source, str) or source not in tables or source == name:
+        raise BackendError(f"{where} field '{field_}' names {source!r}, which is not another entry in this file "
+                           f"(entries: {', '.join(n for n in tables if n != name)})")
+    for key in forbidden:
+        if key in table:
+            raise BackendError(f"{where} field '{key}' is not allowed with '{field_}' (the file is made "
+                               f"from [models.{source}]'s{made} into the cache folder)")
+    for key in ("quantisation", "sha256", "size"):
+        if key not in table:
+            raise BackendError(f"{where} missing required field '{key}' (an entry with '{field_}' is a "
+                               f"{kind} model: name the type and the resulting file's sha256 and size)")
+    return source
+
+
 def _derive(file: str, name: str, table: dict[str, Any], tables: dict[str, Any]) -> dict[str, Any]:
     """A re-quantised entry's table over its source's: everything but the file and its description."""
     where = f"{file}: [models.{name}]"
-    source = table["quantise_from"]
-    if not isinstance(source, str) or source not in tables or source == name:
-        raise BackendError(f"{where} field 'quantise_from' names {source!r}, which is not another entry in this file "
-                           f"(entries: {', '.join(n for n in tables if n != name)})")
+    source = _made_from(where, name, "quantise_from", table, tables, ("path", "packages", "files", "file", "base", "adapter"),
+                        "", "re-quantised")
     parent = tables[source]
     if not isinstance(parent, dict) or "base" in parent or "quantise_from" in parent:
         raise BackendError(f"{where} field 'quantise_from' must name a model with a file of its own, "
                            f"but [models.{source}] is tuned or re-quantised itself")
-    for key in ("path", "packages", "files", "file", "base", "adapter"):
-        if key in table:
-            raise BackendError(f"{where} field '{key}' is not allowed with 'quantise_from' (the file is made "
-                               f"from [models.{source}]'s into the cache folder)")
-    for key in ("quantisation", "sha256", "size"):
-        if key not in table:
-            raise BackendError(f"{where} missing required field '{key}' (an entry with 'quantise_from' is a "
-                               f"re-quantised model: name the type and the resulting file's sha256 and size)")
     inherited = {k: v for k, v in parent.items() if k not in _OWN_FILE_FIELDS + ("description", "notes")}
     return {**inherited, **table}
 
@@ -212,23 +222,13 @@ def _merged(file: str, name: str, table: dict[str, Any], tables: dict[str, Any])
     off the target type's grid, so the adapter's small change survives quantisation: backends.merge),
     else to that base itself."""
     where = f"{file}: [models.{name}]"
-    source = table["merge_from"]
-    if not isinstance(source, str) or source not in tables or source == name:
-        raise BackendError(f"{where} field 'merge_from' names {source!r}, which is not another entry in this file "
-                           f"(entries: {', '.join(n for n in tables if n != name)})")
+    source = _made_from(where, name, "merge_from", table, tables,
+                        ("path", "packages", "files", "file", "base", "adapter", "adapter_sha256", "hf_adapter",
+                         "hf_adapter_sha256", "quantise_from"), " adapter", "merged")
     tuned = tables[source]
     if not isinstance(tuned, dict) or "base" not in tuned or "hf_adapter" not in tuned:
         raise BackendError(f"{where} field 'merge_from' must name a tuned model with a peft adapter ('base' and "
                            f"'hf_adapter'), but [models.{source}] has {'no hf_adapter' if isinstance(tuned, dict) and 'base' in tuned else 'no base'}")
-    for key in ("path", "packages", "files", "file", "base", "adapter", "adapter_sha256", "hf_adapter",
-                "hf_adapter_sha256", "quantise_from"):
-        if key in table:
-            raise BackendError(f"{where} field '{key}' is not allowed with 'merge_from' (the file is made from "
-                               f"[models.{source}]'s adapter into the cache folder)")
-    for key in ("quantisation", "sha256", "size"):
-        if key not in table:
-            raise BackendError(f"{where} missing required field '{key}' (an entry with 'merge_from' is a merged "
-                               f"model: name the type and the resulting file's sha256 and size)")
     resolved = _inherit(file, source, tuned, tables)
     into = table.get("merge_into") or resolved.get("quantise_from") or tuned["base"]
     parent = tables.get(into)
