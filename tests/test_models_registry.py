@@ -49,7 +49,8 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_t
     monkeypatch.delenv("LSO_MODELS_TOML", raising=False)
     reg = load_registry()
     assert list(reg) == ["smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b",
-                         "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gpt-3.5-turbo", "gpt-4o-mini",
+                         "smollm2-135m-q4_0", "qwen2.5-coder-0.5b-q4_0", "gemma3-270m-q4_0", "qwen2.5-coder-1.5b-q4_0",
+                         "gpt-3.5-turbo", "gpt-4o-mini",
                          "smollm2-135m-mpc-discrete", "smollm2-135m-q4_0-mpc-discrete",
                          "qwen2.5-coder-0.5b-q4_0-mpc-discrete", "smollm2-135m-q4_0-mpc-dagger",
                          "smollm2-135m-q4_0-mpc-dagger-merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged"]
@@ -70,6 +71,10 @@ def test_shipped_models_toml_is_valid_and_names_the_six_models_the_requantised_t
     assert (dagger.base, dagger.strategy) == ("smollm2-135m-q4_0", "tuned+discrete")
     assert reg["gemma3-270m"].sha256.startswith("a5fd3b62") and reg["gemma3-270m"].sha256.endswith("6818")
     assert reg["gemma3-270m"].chat_format == "gemma"  # base model: no template in the GGUF
+    for fast, shipped in (("gemma3-270m-q4_0", "gemma3-270m"), ("qwen2.5-coder-1.5b-q4_0", "qwen2.5-coder-1.5b")):
+        entry = reg[fast]  # the on-board study's files: Q4_0, inheriting the shipped entry's chat format
+        assert (entry.quantise_from, entry.quantisation, entry.chat_format) == (shipped, "Q4_0", reg[shipped].chat_format)
+        assert entry.size < reg[shipped].size
     assert reg["gpt-4o-mini"].backends == ("openai",) and reg["gpt-4o-mini"].model == "gpt-4o-mini"
 
 
