@@ -31,11 +31,11 @@ def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
     onboard = load(ROOT / "studies/onboard.toml")
     assert onboard.profile.threads == 1 and onboard.profile.memory_gib == 2.0 and onboard.profile.latency == "calibrated"
     models = {(j.model, j.profile.memory_gib) for j in onboard.jobs if j.model}
-    assert models == {("smollm2-135m-q4_0", 2.0), ("gemma3-270m-q4_0", 2.0), ("qwen2.5-coder-0.5b-q4_0", 2.0),
+    assert models == {("smollm2-135m-q4_0", 2.0), ("gemma3-270m", 2.0), ("qwen2.5-coder-0.5b-q4_0", 2.0),
                       ("qwen2.5-coder-1.5b-q4_0", 2.0), ("qwen2.5-coder-1.5b-q4_0", 4.0)}
     assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
     assert len(onboard.jobs) == (5 + 3) * 4 * 10 and len({j.key for j in onboard.jobs}) == len(onboard.jobs)
-    assert onboard.calibration_dir == str(ROOT / "results" / "calibration")
+    assert onboard.calibration_dir is None  # its cost models live in results/onboard/calibration
     local = {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
     for game, scenarios in (("lbg1", {"lbg1_lg0_i2", "lbg1_lg1_i2", "lbg1_lg2_i2"}),
                             ("sb1", {"sb1_e1_i2", "sb1_e1_i3", "sb1_e1_i5"})):
