@@ -71,3 +71,22 @@ def test_the_speed_tables_are_the_committed_records():
         assert len(rows) >= 2
         for line in rows:
             assert line in README, line
+
+
+def test_the_onboard_table_is_the_committed_records():
+    """The README's headline table, the on-board comparison (issue 30), and the table of the cost
+    models it charged are what scripts/onboard_table.py makes from results/onboard, row for row,
+    with the differences."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "onboard_table.py"
+    spec = importlib.util.spec_from_file_location("onboard_table", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    made = module.table()
+    rows = [ln for ln in made.splitlines() if ln.startswith(("| ", "- "))]
+    assert len(rows) >= 8, made  # the header, five model cells and three baselines at least
+    rows += [ln for t in (module.control_table(), module.calibration_table()) for ln in t.splitlines()
+             if ln.startswith(("| ", "- "))]
+    for line in rows:
+        assert line in README, line
