@@ -14,7 +14,11 @@ the model's own evaluation (the constraint engine, templating, tokenising).
 - merged: the adapter merged into the weights (models.toml merge_from, backends.merge);
 - untuned on the compact prompt: the Q4_1 file the on-board comparison flies, and its Q4_0.
 
-    python -m benchmarks.decision_bench [--n 12]
+    python -m benchmarks.decision_bench [--n 12] [--record results/bench/decision.json]
+
+The table is the README's (`format_table`, from the rows alone); the rows, with when and where
+they were measured, are written to the record (benchmarks.record), from which scripts/tables/bench.py
+makes the README's table again.
 """
 from __future__ import annotations
 
@@ -26,16 +30,21 @@ from typing import Any, Callable
 from benchmarks.agent_bench import missing, observations
 
 SCENARIOS = ("pe1_e1_i3", "pe1_e2_i3", "pe1_e3_i3", "pe1_e4_i3")
-# groups flown interleaved; the first row of each is today's path. (label, model, strategy, impl, goal ms)
+# groups flown interleaved; the first row of each is today's path. (label, model, strategy, impl, goal):
+# a goal is on the row's p50 ({"p50_ms": at most}) or on its ratio to today's ({"speedup": at least}),
+# with an optional note printed beside its verdict (issue 31's goals)
 GROUPS = (
-    (("tuned SmolLM2, adapter (today)", "smollm2-135m-q4_0-mpc-dagger", None, "fast", 150.0),
-     ("tuned SmolLM2, adapter, llguidance", "smollm2-135m-q4_0-mpc-dagger", None, "llguidance", None),
-     ("tuned SmolLM2, merged", "smollm2-135m-q4_0-mpc-dagger-merged", None, "fast", 150.0)),
-    (("tuned Qwen-0.5B, adapter (today)", "qwen2.5-coder-0.5b-q4_0-mpc-discrete", None, "fast", 400.0),
-     ("tuned Qwen-0.5B, merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged", None, "fast", 400.0)),
-    (("SmolLM2 compact, Q4_1 (today)", "smollm2-135m", "compact", "fast", None),
-     ("SmolLM2 compact, Q4_0", "smollm2-135m-q4_0", "compact", "fast", None)),
+    (("tuned SmolLM2, adapter (today's path)", "smollm2-135m-q4_0-mpc-dagger", None, "fast", {"p50_ms": 150.0}),
+     ("the same with llguidance", "smollm2-135m-q4_0-mpc-dagger", None, "llguidance", None),
+     ("tuned SmolLM2, merged (the default)", "smollm2-135m-q4_0-mpc-dagger-merged", None, "fast", {"p50_ms": 150.0})),
+    (("tuned Qwen2.5-Coder-0.5B, adapter (today's path)", "qwen2.5-coder-0.5b-q4_0-mpc-discrete", None, "fast",
+      {"p50_ms": 400.0}),
+     ("tuned Qwen, merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged", None, "fast", {"p50_ms": 400.0})),
+    (("SmolLM2 untuned, compact prompt, Q4_1 (today's file)", "smollm2-135m", "compact", "fast", None),
+     ("the same on its Q4_0 file", "smollm2-135m-q4_0", "compact", "fast", {"speedup": 1.5, "note": "SmolLM2 only"})),
 )
+# a row that is not today's path is bold (its label, p50 and ratio) when it is at least this much faster
+BOLD_SPEEDUP = 1.1
 
 
 class _Timed:
@@ -80,9 +89,10 @@ def fly_group(rows: tuple, obs_sets: list[list[Any]]) -> list[dict[str, Any]]:
         for t in engines:
             t.engine.close()
     out = []
-    for (label, model, _, impl, goal), st in zip(rows, stats):
+    for (label, model, strategy, impl, goal), st in zip(rows, stats):
         lat = sorted(st["lat"])
-        out.append({"label": label, "model": model, "impl": impl, "goal_ms": goal, "skipped": False,
+        out.append({"label": label, "model": model, "strategy": strategy or backends.get_entry(model).strategy,
+                    "impl": impl, "goal": goal, "skipped": False,
                     "p50_ms": statistics.median(lat), "p95_ms": lat[int(0.95 * (len(lat) - 1))],
                     "outside_ms": statistics.median(st["outside"]), "texts": st["texts"], "failed": st["failed"],
                     "n": len(st["texts"])})
@@ -100,32 +110,71 @@ def run(n: int = 12, say: Callable[[str], None] = print) -> list[dict[str, Any]]
         why = next((w for w in (missing(r[1]) for r in group) if w), None)
         if why:
             say(why)
-            rows += [{"label": r[0], "model": r[1], "skipped": True} for r in group]
+            rows += [{"label": r[0], "model": r[1], "skipped": True, "why": why} for r in group]
             continue
         rows += fly_group(group, obs_sets)
     return rows
 
 
+HEADER = "| row | decision p50 | p95 | outside the model | x today | same greedy replies as today | failed | goal |"
+
+
+def _ms(v: float) -> str:
+    return f"{v:,.0f} ms"
+
+
+def _goal(r: dict[str, Any], today: bool) -> str:
+    """The goal and its verdict (on the p50 and ratio as printed): plain on today's path, bold on
+    the rows that change it, with the margin of a miss there."""
+    goal = r.get("goal")
+    if not goal:
+        return "-"
+    if "p50_ms" in goal:  # judged on the figures as printed, so a verdict never contradicts its row
+        p50 = round(r["p50_ms"])
+        aim, met = f"<= {_ms(goal['p50_ms'])}", p50 <= goal["p50_ms"]
+        miss = p50 - goal["p50_ms"]
+        by = f"by {_ms(miss)} ({miss / goal['p50_ms']:.0%})"
+    else:
+        x = round(r.get("speedup", 1.0), 2)
+        aim, met, by = f">= {goal['speedup']:g}x", x >= goal["speedup"], f"at {x:.2f}x"
+    verdict = "met" if met else "not met" if today else f"not met, {by}"
+    if not today:
+        verdict = f"**{verdict}**"
+    return f"{aim}: {verdict}" + (f" ({goal['note']})" if goal.get("note") else "")
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["row | model | decisions | p50 ms | p95 ms | outside the model, ms | x today | same replies as today | "
-             "failed | goal"]
+    """The README's table (issue 31) of `rows` (run()'s, or a record's).
+
+    Bold, by rule: a row that is not today's path and is at least BOLD_SPEEDUP times as fast as it
+    has its label, p50 and ratio in bold; every such row's goal verdict is bold (and a miss gives its
+    margin), today's path's is plain."""
+    lines = [HEADER, "|---" * 8 + "|"]
     for r in rows:
         if r["skipped"]:
-            lines.append(f"{r['label']} | {r['model']} | skipped")
+            lines.append(f"| {r['label']} | skipped: {r['model']} is not installed | - | - | - | - | - | - |")
             continue
-        speed = f"{r['speedup']:.2f}x" if "speedup" in r else "1 (today)"
-        same = f"{r['same']}/{r['n']}" if "same" in r else "-"
-        goal = "-" if not r["goal_ms"] else f"<= {r['goal_ms']:.0f}: {'met' if r['p50_ms'] <= r['goal_ms'] else 'NOT met'}"
-        lines.append(f"{r['label']} | {r['model']} | {r['n']} | {r['p50_ms']:.0f} | {r['p95_ms']:.0f} | "
-                     f"{r['outside_ms']:.1f} | {speed} | {same} | {r['failed']} | {goal}")
+        today = "speedup" not in r
+        bold = not today and r["speedup"] >= BOLD_SPEEDUP
+        b = (lambda t: f"**{t}**") if bold else (lambda t: t)
+        speed = "1" if today else b(f"{r['speedup']:.2f}x")
+        same = "-" if today else f"{r['same']}/{r['n']}"
+        lines.append(f"| {b(r['label'])} | {b(_ms(r['p50_ms']))} | {_ms(r['p95_ms'])} | {r['outside_ms']:.1f} ms | "
+                     f"{speed} | {same} | {r['failed']} | {_goal(r, today)} |")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
+    from benchmarks import record
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=12, help="decisions per trajectory (4 trajectories)")
+    record.add_argument(ap, "decision")
     args = ap.parse_args(argv)
-    print(format_table(run(args.n)))
+    rec = record.Recorder("decision", {"n": args.n, "threads": 1, "scenarios": list(SCENARIOS)}, argv)
+    rows = run(args.n)
+    print(format_table(rows))
+    rec.save(args.record, rows)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,12 @@ judged on it). Targets (issue 10): average <= 10 m on each scenario, better than
 Lambert, a decision <= 50 ms on one core.
 
     python -m benchmarks.expert_bench [--seeds 20] [--scenarios pe1_e1_i3,...] [--policies mpc,lambert]
+                                      [--record results/bench/expert.json]
+
+`format_table` prints the README's table (one row per scenario: the expert's figures, each
+baseline's closest approach as KSPDG samples it, the expert's CPU time) from the rows alone;
+`format_detail` every figure of every row. The rows, with when and where they were measured, go to
+the record (benchmarks.record), from which scripts/tables/bench.py makes the README's table again.
 """
 from __future__ import annotations
 
@@ -30,6 +36,8 @@ SCENARIOS = ("pe1_e1_i3", "pe1_e2_i3", "pe1_e3_i3", "pe1_e4_i3")
 POLICIES = ("mpc", "predictive", "lambert")
 LATENCY_S = (0.5, 1.5)  # per-decision latency, uniform, seeded by the episode
 TARGET_M, TARGET_MS = 10.0, 50.0
+# the README's names for the baselines' columns
+POLICY_NAMES = {"predictive": "predictive", "lambert": "Lambert-MPC"}
 
 
 class JitteredLatency:
@@ -131,13 +139,73 @@ def run(seeds: int = 20, scenarios: tuple[str, ...] = SCENARIOS, policies: tuple
     return {"rows": rows, "load": load, "wall_s": time.perf_counter() - start, "one_core": pinned}
 
 
-def format_table(out: dict[str, Any]) -> str:
+def target_met(r: dict[str, Any], others: list[dict[str, Any]]) -> bool:
+    """Issue 10's target for the expert's row `r` against the baselines' rows on its scenario:
+    average <= TARGET_M, better than each baseline (or level with it at the floor, every episode a
+    capture) and a decision <= TARGET_MS of CPU time (p50)."""
+    beats = all(r["avg"] < o["avg"] or r["captures"] == o["captures"] == r["n"] for o in others)
+    return r["avg"] <= TARGET_M and beats and r["cpu_p50_ms"] <= TARGET_MS
+
+
+def _by_scenario(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        out.setdefault(r["scenario"], {})[r["policy"]] = r
+    return out
+
+
+def _scenario_name(scenario: str) -> str:
+    """"E1" for pe1_e1_i3 (the README's table is all PE1 I3); any other scenario by its name."""
+    game, _, rest = scenario.partition("_")
+    evader, _, start = rest.partition("_")
+    return evader.upper() if game == "pe1" and start == "i3" else scenario
+
+
+def _distance(r: dict[str, Any]) -> str:
+    """Average / worst closest approach, metres, as KSPDG samples it."""
+    return f"{r['avg_sampled']:.1f} / {r['worst_sampled']:.1f}"
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The README's table of `rows` (run()'s "rows", or a record's): one row per scenario.
+
+    Bold, by rule: the expert's closest approach is bold where it meets issue 10's target on that
+    scenario (`target_met`). A baseline level with the expert (the same average / worst as
+    printed) has its score beside its distance, the figure that then tells them apart."""
+    baselines = list(dict.fromkeys([p for p in POLICIES if p != "mpc" and any(r["policy"] == p for r in rows)]
+                                   + [r["policy"] for r in rows if r["policy"] != "mpc"]))
+    lines = ["| scenario | mpc | captures | speed at capture | fuel | score | "
+             + "".join(f"{POLICY_NAMES.get(p, p)} | " for p in baselines) + "mpc decision p50 / max |",
+             "|---" * (7 + len(baselines)) + "|"]
+    for scenario, by in _by_scenario(rows).items():
+        m = by.get("mpc")
+        cells = [_scenario_name(scenario)]
+        if m is None:
+            cells += ["-"] * 5
+        else:
+            others = [o for p, o in by.items() if p != "mpc"]
+            dist = _distance(m)
+            cells += [f"**{dist}**" if target_met(m, others) else dist, f"{m['captures']}/{m['n']}",
+                      f"{m['speed']:.1f} m/s", f"{m['fuel']:.0f} kg", f"{m['score']:.1f}"]
+        for p in baselines:
+            o = by.get(p)
+            if o is None:
+                cells.append("-")
+                continue
+            level = m is not None and _distance(o) == _distance(m)
+            cells.append(_distance(o) + (f" (score {o['score']:.1f})" if level else ""))
+        cells.append("-" if m is None else f"{m['cpu_p50_ms']:.1f} / {m['cpu_max_ms']:.0f} ms")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_detail(out: dict[str, Any]) -> str:
+    """Every figure of every row of run()'s `out` (continuous and sampled distances, wall and CPU
+    time), each expert row beside its target, and the conditions of the run."""
     cols = ("scenario", "policy", "n", "avg / worst m", "sampled avg / worst m", "captures", "speed m/s",
             "fuel kg", "score", "decision p50 / max ms", "CPU p50 / max ms")
     lines = [" | ".join(cols)]
-    by_scenario: dict[str, dict[str, dict[str, Any]]] = {}
-    for r in out["rows"]:
-        by_scenario.setdefault(r["scenario"], {})[r["policy"]] = r
+    by_scenario = _by_scenario(out["rows"])
     for r in out["rows"]:
         line = " | ".join([r["scenario"], r["policy"], str(r["n"]), f"{r['avg']:.1f} / {r['worst']:.1f}",
                            f"{r['avg_sampled']:.1f} / {r['worst_sampled']:.1f}", f"{r['captures']}/{r['n']}",
@@ -145,10 +213,7 @@ def format_table(out: dict[str, Any]) -> str:
                            f"{r['p50_ms']:.1f} / {r['max_ms']:.1f}", f"{r['cpu_p50_ms']:.1f} / {r['cpu_max_ms']:.1f}"])
         if r["policy"] == "mpc":
             others = [o for p, o in by_scenario[r["scenario"]].items() if p != "mpc"]
-            # better than each baseline, or level with it at the floor (every episode a capture)
-            beats = all(r["avg"] < o["avg"] or r["captures"] == o["captures"] == r["n"] for o in others)
-            ok = r["avg"] <= TARGET_M and beats and r["cpu_p50_ms"] <= TARGET_MS
-            line += "  <- target met" if ok else "  <- target NOT met"
+            line += "  <- target met" if target_met(r, others) else "  <- target NOT met"
         lines.append(line)
     lines.append(f"latency charged: uniform {LATENCY_S[0]}-{LATENCY_S[1]} s per decision (seeded); "
                  f"{'one core' if out['one_core'] else 'all cores'}; load {out['load'][0]:.1f} -> {out['load'][1]:.1f}; "
@@ -157,12 +222,21 @@ def format_table(out: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from benchmarks import record
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--policies", default=",".join(POLICIES))
+    record.add_argument(ap, "expert")
     args = ap.parse_args(argv)
-    print(format_table(run(args.seeds, tuple(args.scenarios.split(",")), tuple(args.policies.split(",")))))
+    scenarios, policies = tuple(args.scenarios.split(",")), tuple(args.policies.split(","))
+    rec = record.Recorder("expert", {"seeds": args.seeds, "scenarios": list(scenarios), "policies": list(policies),
+                                     "latency_s": list(LATENCY_S)}, argv)
+    out = run(args.seeds, scenarios, policies)
+    print(format_table(out["rows"]) + "\n")
+    print(format_detail(out))
+    rec.save(args.record, out["rows"], one_core=out["one_core"], threads=1 if out["one_core"] else os.cpu_count())
 
 
 if __name__ == "__main__":

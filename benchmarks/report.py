@@ -1,6 +1,8 @@
 """Runs the benchmark suites and prints their tables, each figure beside its target.
 
 Benchmarks, not tests: these machines are shared and noisy, so speed is reported, never asserted.
+The operator, decision and expert suites also write their records (results/bench/<suite>.json,
+benchmarks.record), from which scripts/tables/bench.py makes the README's tables.
 """
 from __future__ import annotations
 
@@ -43,15 +45,18 @@ def main(argv: list[str]) -> int:
         from benchmarks import agent_bench
 
         print("== operator: decisions along a flown trajectory, real strategy prompts ==")
-        print(agent_bench.format_table(agent_bench.run()) + "\n")
+        agent_bench.main([])
+        print()
     if "decision" in suites:
         from benchmarks import decision_bench
 
         print("== decisions on one thread: today's path, llguidance, merged adapters, Q4_0 (PE1 E1-E4 I3) ==")
-        print(decision_bench.format_table(decision_bench.run()) + "\n")
+        decision_bench.main([])
+        print()
     if "expert" in suites:
         from benchmarks import expert_bench
 
         print("== the mpc expert against the baselines, PE1 E1-E4 I3, 20 seeds, latency 0.5-1.5 s ==")
-        print(expert_bench.format_table(expert_bench.run()) + "\n")
+        expert_bench.main([])
+        print()
     return 0

@@ -33,30 +33,6 @@ def _floats(d: dict) -> dict:
     return {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v) for k, v in d.items()}
 
 
-#: per game: the score KSPDG's get_info reports, its label, and what better means
-_SCORE = {"pe1": ("closest_approach", "closest approach [m]", "lower"),
-          "lbg1": ("weighted_score", "score d_LB^2 + 1e6/(d_BG + 0.1)", "lower"),
-          "sb1": ("weighted_score", "reward integral", "higher")}
-
-
-def table(folder: Path = ROOT / "results" / "kspdg-headless") -> str:
-    """The README's table of the committed episodes: KSPDG's runner on agent serve beside agent run."""
-    rows = ["| case | score (better) | KSPDG's runner on `agent serve` | `agent run` on `sim` | decisions / failures (runner, run) "
-            "| latency p50 [s] (runner, run) | load (runner) | commit |",
-            "|---|---|---|---|---|---|---|---|"]
-    for path in sorted(folder.glob("*.json")):
-        r = json.loads(path.read_text())
-        game = r["scenario"].split("_")[0]
-        key, label, better = _SCORE[game]
-        k, a = r["kspdg"], r["agent_run"]
-        run_score = a[key] if key in a else a["info"][key]
-        rows.append(f"| {r['kspdg_class']} | {label} ({better}) | {k['info'][key]:,.1f} | {run_score:,.1f} | "
-                    f"{k['decisions']} / {k['failures']}, {a['decisions']} / {a['failures']} | "
-                    f"{k['latency_p50_s']:.2f}, {a['latency_p50']:.2f} | {k['load_average'][0]:.1f}-{k['load_average'][1]:.1f} "
-                    f"| {r['commit']} |")
-    return "\n".join(rows)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--table", action="store_true", help="print the README's table from the records in --out")
@@ -65,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results" / "kspdg-headless"))
     args = ap.parse_args(argv)
     if args.table:
+        from tables.headless import table  # scripts/ is on the path of a script run from it
+
         print(table(Path(args.out)))
         return 0
 

@@ -1,13 +1,20 @@
-"""The README's command reference is what `--help` says: the same options, and the same defaults where
-the parser has them."""
+"""The README holds what the code and the records say: its command reference is what `--help` says
+(the same options and defaults), and every result table is what scripts/tables makes from the
+committed records under results/, row for row."""
 from __future__ import annotations
 
+import functools
 import re
+import sys
 from pathlib import Path
 
 import pytest
 
 from agent.cli import _parser
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from tables import TABLES  # noqa: E402  (scripts/tables: the README's result tables, made from results/)
+from tables.records import rows  # noqa: E402
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
@@ -43,50 +50,33 @@ def test_the_readme_states_the_parsers_defaults(command):
             assert documented[option].strip("`") == str(default), option
 
 
-def test_the_headless_kspdg_table_is_the_committed_records():
-    """The README's "Your KSPDG agent, headless" table is what scripts/kspdg_episode.py --table
-    makes from results/kspdg-headless, figure for figure."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "kspdg_episode.py"
-    spec = importlib.util.spec_from_file_location("kspdg_episode", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    made = module.table()
-    assert made.count("\n") >= 2, "no records under results/kspdg-headless"
-    assert made in README
+#: README tables that hold no measured figure (documentation), by the start of their header row
+DOCUMENTATION = ("| | evader policy |", "| | Lady and Guard (lbg1) |", "| option | default |",
+                 "| part | what it does", "| fault | what happens |", "| folder | job |")
 
 
-def test_the_speed_tables_are_the_committed_records():
-    """The README's merged-against-adapter and decision-interval tables (issue 31) are what
-    scripts/speed_tables.py makes from results/finetune, results/interval-2s and results/interval-1s."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "speed_tables.py"
-    spec = importlib.util.spec_from_file_location("speed_tables", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    for table in (module.merged_table(), module.interval_table()):
-        rows = [ln for ln in table.splitlines() if ln.startswith("| ") and "seeds" not in ln]
-        assert len(rows) >= 2
-        for line in rows:
-            assert line in README, line
+@functools.cache
+def _made(name: str) -> str:
+    """A table as scripts/tables makes it, once per session (the paper's bootstraps take a while)."""
+    return TABLES[name]()
 
 
-def test_the_onboard_table_is_the_committed_records():
-    """The README's headline table, the on-board comparison (issue 30), and the table of the cost
-    models it charged are what scripts/onboard_table.py makes from results/onboard, row for row,
-    with the differences."""
-    import importlib.util
+@pytest.mark.parametrize("name", sorted(TABLES))
+def test_every_result_table_is_the_committed_records(name):
+    """Each result table, made from the committed records by scripts/tables, is in the README row
+    for row (and the differences below it): a record that moves, or a figure typed by hand, fails."""
+    made = rows(_made(name))
+    assert len(made) >= 3, f"{name}: no records behind the table"
+    missing = [line for line in made if line not in README]
+    assert not missing, f"{name}: README.md lacks {len(missing)} of {len(made)} rows " \
+                        f"(`python scripts/readme_tables.py {name}` prints them):\n" + "\n".join(missing)
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "onboard_table.py"
-    spec = importlib.util.spec_from_file_location("onboard_table", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    made = module.table()
-    rows = [ln for ln in made.splitlines() if ln.startswith(("| ", "- "))]
-    assert len(rows) >= 8, made  # the header, five model cells and three baselines at least
-    rows += [ln for t in (module.control_table(), module.calibration_table()) for ln in t.splitlines()
-             if ln.startswith(("| ", "- "))]
-    for line in rows:
-        assert line in README, line
+
+def test_every_readme_table_is_made_from_records_or_is_documentation():
+    """No result table is typed: every table in the README is one scripts/tables makes (its header
+    row is a made one) or is listed above as documentation."""
+    made = {line for name in TABLES for line in _made(name).splitlines()[:1]}
+    lines = README.splitlines()
+    headers = [lines[i - 1] for i, line in enumerate(lines) if line.startswith("|---")]
+    typed = [h for h in headers if h not in made and not h.startswith(DOCUMENTATION)]
+    assert not typed, "tables neither made from records nor documentation:\n" + "\n".join(typed)
