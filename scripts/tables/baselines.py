@@ -19,19 +19,30 @@ same on every rerun of its study.
 from __future__ import annotations
 
 import statistics
+import tomllib
 from collections.abc import Callable
 
-from .records import by_scenario, cells, records, study
+from .records import ROOT, by_scenario, cells, records, study
 
 PE1 = "baselines"
 GAMES = "baselines-lbg1-sb1"
 
 PE1_LABELS = {"naive": "naive", "predictive": "predictive (the few-shot rules, no model)",
               "lambert": "Lambert-MPC (lamberthub, re-planned every 5 s)"}
-# Published averages over PE1 I3, not measured here: SpaceGym's figures for its naive and Lambert-MPC
-# baselines (the rows with source "SpaceGym" in agent/data/published.toml: Naive avg 225.0 m,
-# Lambert-MPC avg 47.94 m); the paper has no figure for the predictive rules.
-PUBLISHED = {"naive": "naive 225.0 avg (SpaceGym)", "predictive": "-", "lambert": "47.94 avg (SpaceGym)"}
+# The published column: SpaceGym's averages for its naive and Lambert-MPC baselines, read from the
+# project's table of published figures (agent/data/published.toml, which names its sources); the
+# paper has no figure for the predictive rules.
+_SPACEGYM = {"naive": "Naive", "lambert": "Lambert-MPC"}
+
+
+def published(baseline: str) -> str:
+    """'225.0 avg (SpaceGym)' for a baseline SpaceGym published, '-' otherwise."""
+    rows = tomllib.loads((ROOT / "agent" / "data" / "published.toml").read_text())["row"]
+    found = [r for r in rows if r["source"] == "SpaceGym" and r["method"] == _SPACEGYM.get(baseline)]
+    if not found:
+        return "-"
+    return f"{found[0]['avg']} avg (SpaceGym)"
+
 
 LBG1_LABELS = {"naive": "naive (full throttle at the Lady)",
                "predictive": "predictive (the lbg1 few-shot rules, no model)",
@@ -75,7 +86,7 @@ def baselines_pe1() -> str:
         cont = by_scenario(rs, "closest_approach_continuous", scenarios)
         per = [f"{min(ca[s]):.1f} / {_mean(ca[s]):.1f}" for s in scenarios]
         lines.append(f"| {PE1_LABELS.get(name, name)} | {' | '.join(per)} | "
-                     f"{' / '.join(f'{_mean(cont[s]):.1f}' for s in scenarios)} | {PUBLISHED.get(name, '-')} |")
+                     f"{' / '.join(f'{_mean(cont[s]):.1f}' for s in scenarios)} | {published(name)} |")
     return "\n".join(lines)
 
 
