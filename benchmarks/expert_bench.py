@@ -16,6 +16,10 @@ judged on it). Targets (issue 10): average <= 10 m on each scenario, better than
 Lambert, a decision <= 50 ms on one core.
 
     python -m benchmarks.expert_bench [--seeds 20] [--scenarios pe1_e1_i3,...] [--policies mpc,lambert]
+
+lbg1 and sb1 scenarios (`--scenarios lbg1_lg1_i2,sb1_e1_i3`) fly their games' `mpc` experts beside
+naive, predictive and Lambert under the same seeded latency (`run_games`): KSPDG's score per case
+(lbg1 lower is better, sb1 higher) and the expert's decision CPU time (`format_games`).
                                       [--record results/bench/expert.json]
 
 `format_table` prints the README's table (one row per scenario: the expert's figures, each
@@ -221,6 +225,83 @@ def format_detail(out: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+GAME_POLICIES = ("mpc", "naive", "predictive", "lambert")
+
+
+def fly_game(policy: str, scenario: str, seeds: int) -> dict[str, Any]:
+    """Fly `seeds` episodes of one policy on an lbg1 or sb1 scenario (the same seeded latency as
+    `fly`); KSPDG's weighted score per episode (lbg1: lower is better; sb1: higher is better)."""
+    import sim
+    from agent.build import build_operator
+    from agent.loop import run_episode
+
+    operator = build_operator(policy=policy, scenario=scenario)
+    score, fuel, lady, guard, captured, cpu, walls = [], [], [], [], [], [], []
+    for seed in range(seeds):
+        env = Samples(sim.make(scenario))
+        op = JitteredLatency(operator, seed)
+        run_episode(env, op, seed=seed, latency="measured", scenario=scenario)
+        info = env.info
+        score.append(float(info["weighted_score"]))
+        fuel.append(float(info.get("bandit_fuel_usage", info.get("pursuer_fuel_usage", float("nan")))))
+        lady.append(float(info.get("closest_lady_bandit_approach", float("nan"))))
+        guard.append(float(info.get("closest_bandit_guard_approach", float("nan"))))
+        captured.append(bool(info.get("is_lady_captured", False)))
+        walls += op.walls
+        cpu += op.cpu
+    w, c = np.array(walls) * 1000.0, np.array(cpu) * 1000.0
+    return {"policy": policy, "scenario": scenario, "n": seeds, "score": float(np.mean(score)),
+            "scores": score, "fuel": float(np.mean(fuel)), "lady": float(np.mean(lady)),
+            "guard": float(np.mean(guard)), "captures": int(sum(captured)),
+            "p50_ms": float(np.percentile(w, 50)), "max_ms": float(w.max()),
+            "cpu_p50_ms": float(np.percentile(c, 50)), "cpu_max_ms": float(c.max()), "decisions": len(w)}
+
+
+def run_games(seeds: int = 5, scenarios: tuple[str, ...] = (), policies: tuple[str, ...] = GAME_POLICIES) -> dict[str, Any]:
+    """`run` for lbg1 and sb1 scenarios (pinned to one core): rows of `fly_game`."""
+    pinned = hasattr(os, "sched_setaffinity")
+    before_affinity = os.sched_getaffinity(0) if pinned else None
+    if pinned:
+        os.sched_setaffinity(0, {min(before_affinity)})
+    load = [os.getloadavg()[0]]
+    start = time.perf_counter()
+    try:
+        rows = [fly_game(p, s, seeds) for s in scenarios for p in policies]
+    finally:
+        if pinned:
+            os.sched_setaffinity(0, before_affinity)
+    load.append(os.getloadavg()[0])
+    return {"rows": rows, "load": load, "wall_s": time.perf_counter() - start, "one_core": pinned}
+
+
+def format_games(out: dict[str, Any]) -> str:
+    """One line per lbg1/sb1 scenario: each policy's average KSPDG score (the expert's decision time
+    beside it) and whether the expert beats every baseline (lbg1 lower is better, sb1 higher)."""
+    rows = out["rows"]
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    lines = ["| scenario | n | " + " | ".join(policies) + " | mpc decision CPU p50 / max ms | mpc better than all |",
+             "|---" * (len(policies) + 4) + "|"]
+    for scenario, by in _by_scenario(rows).items():
+        lower = not scenario.startswith("sb1")
+        cells = [scenario, str(next(iter(by.values()))["n"])]
+        for p in policies:
+            r = by.get(p)
+            cells.append("-" if r is None else (f"{r['score']:,.0f}" if lower else f"{r['score']:.1f}")
+                         + (f" ({r['captures']}/{r['n']} Lady, Guard {r['guard']:.0f} m)" if r and lower and p == "mpc" else ""))
+        m = by.get("mpc")
+        cells.append("-" if m is None else f"{m['cpu_p50_ms']:.1f} / {m['cpu_max_ms']:.1f}")
+        others = [o["score"] for p, o in by.items() if p != "mpc"]
+        if m is None or not others:
+            cells.append("-")
+        else:
+            cells.append("yes" if all((m["score"] < o) if lower else (m["score"] > o) for o in others) else "NO")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append(f"latency charged: uniform {LATENCY_S[0]}-{LATENCY_S[1]} s per decision (seeded); "
+                 f"{'one core' if out['one_core'] else 'all cores'}; load {out['load'][0]:.1f} -> {out['load'][1]:.1f}; "
+                 f"{out['wall_s']:.0f} s")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     from benchmarks import record
 
@@ -231,6 +312,13 @@ def main(argv: list[str] | None = None) -> None:
     record.add_argument(ap, "expert")
     args = ap.parse_args(argv)
     scenarios, policies = tuple(args.scenarios.split(",")), tuple(args.policies.split(","))
+    games = tuple(s for s in scenarios if not s.startswith("pe1"))  # lbg1 and sb1: KSPDG's score per case
+    if games:
+        chosen = policies if args.policies != ",".join(POLICIES) else GAME_POLICIES
+        print(format_games(run_games(args.seeds, games, chosen)) + "\n")
+        scenarios = tuple(s for s in scenarios if s.startswith("pe1"))
+        if not scenarios:
+            return
     rec = record.Recorder("expert", {"seeds": args.seeds, "scenarios": list(scenarios), "policies": list(policies),
                                      "latency_s": list(LATENCY_S)}, argv)
     out = run(args.seeds, scenarios, policies)

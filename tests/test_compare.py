@@ -36,12 +36,18 @@ def test_shipped_studies_are_valid_and_expand_to_the_promised_grid():
     assert {j.policy for j in onboard.jobs if j.policy} == {"naive", "predictive", "lambert"}
     assert len(onboard.jobs) == (5 + 3) * 4 * 10 and len({j.key for j in onboard.jobs}) == len(onboard.jobs)
     assert onboard.calibration_dir is None  # its cost models live in results/onboard/calibration
-    local = {"smollm2-135m", "gemma3-270m", "qwen2.5-coder-0.5b", "qwen2.5-coder-1.5b"}
+    # the other games fly the on-board study's files (Q4_0 where it loads) and its cost models
+    local = {"smollm2-135m-q4_0", "gemma3-270m", "qwen2.5-coder-0.5b-q4_0", "qwen2.5-coder-1.5b-q4_0"}
     for game, scenarios in (("lbg1", {"lbg1_lg0_i2", "lbg1_lg1_i2", "lbg1_lg2_i2"}),
                             ("sb1", {"sb1_e1_i2", "sb1_e1_i3", "sb1_e1_i5"})):
         study = load(ROOT / f"studies/{game}.toml")
-        assert study.profile.name == "onboard" and {j.scenario for j in study.jobs} == scenarios
+        assert study.profile.name == "onboard" and study.profile.latency == "calibrated"
+        assert {j.scenario for j in study.jobs} == scenarios
+        assert Path(study.calibration_dir).resolve() == (ROOT / "results/onboard/calibration").resolve()
         assert {j.model for j in study.jobs if j.model} == local and len(study.jobs) == (4 + 3) * 3 * 5
+    experts = load(ROOT / "studies/experts-lbg1-sb1.toml")  # the experts under the 1 s they plan with
+    assert {j.policy for j in experts.jobs} == {"mpc", "predictive", "lambert"} and len(experts.jobs) == 3 * 11 * 5
+    assert experts.profile.latency == "1000" and not any(j.model for j in experts.jobs)
     paper = load(ROOT / "studies/paper.toml")
     # The README's 20 cells: 47 kept by design, less the 10 that seed 0 showed never burn or never
     # write a call (the fine-tuning prompt untuned among them), and the 13 without hand-written

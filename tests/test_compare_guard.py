@@ -107,6 +107,25 @@ def test_the_committed_studies_resume_against_their_committed_records():
         assert ok > 0 and sum(is_done(records.get(j.key), j) for j in plan) >= ok, name  # every finished one reused
 
 
+def test_every_committed_record_names_a_clean_commit():
+    """Results are data: each record under results/ says which commit flew it, and that commit is
+    the whole tree (no "+dirty": a record from uncommitted code names code nobody can check out)."""
+    import json
+
+    dirty = {}
+    for path in sorted((ROOT / "results").glob("*/results.jsonl")):
+        for line in path.read_text().splitlines():
+            commit = json.loads(line).get("environment", {}).get("commit") or ""
+            if commit.endswith("+dirty"):
+                dirty[path.parent.name] = dirty.get(path.parent.name, 0) + 1
+    for path in sorted((ROOT / "results").glob("*/*.json")):
+        if path.parent.name != "calibration":
+            data = json.loads(path.read_text())
+            if isinstance(data, dict) and str(data.get("commit", "")).endswith("+dirty"):
+                dirty[str(path.relative_to(ROOT / "results"))] = 1
+    assert not dirty, f"records flown from uncommitted trees (fly them again from a clean commit): {dirty}"
+
+
 def test_a_study_with_error_rows_exits_non_zero_and_says_how_many(tmp_path):
     study = tmp_path / "errors.toml"  # a model file this machine lacks: its episodes are error rows
     study.write_text(f'name = "errors"\nmodels = ["{tmp_path}/absent.gguf"]\nstrategies = ["compact"]\n'

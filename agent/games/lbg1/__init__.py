@@ -9,7 +9,8 @@ the verbose style prints Bandit minus target, as the paper's Fig. 2 did, and say
 
 Baselines: `naive` (full throttle at the Lady: the Bandit's nose tracks her), `predictive` (the
 replies' latest rule at every decision, no model) and `lambert` (the pe1 Lambert-MPC, aimed at
-the Lady; it ignores the Guard, which is what its score measures).
+the Lady; it ignores the Guard, which is what its score measures); `mpc`, the expert
+(`agent.games.lbg1.expert`: sampling MPC over the batched simulator, on KSPDG's score).
 """
 from __future__ import annotations
 
@@ -241,13 +242,17 @@ def fewshot() -> FewShotSchedule:
 
 
 def make_policy(name: str, **options: Any) -> Any:
-    """`naive`, `predictive` or `lambert` for lbg1 (the obs keeps pe1's layout for the Bandit and Lady)."""
+    """`naive`, `predictive`, `lambert` or `mpc` for lbg1 (the obs keeps pe1's layout for the Bandit and Lady)."""
     if name == "naive":
         return NaivePolicy()
     if name == "predictive":
         return PredictivePolicy(fewshot(), observe=observe, **options)
     if name == "lambert":
         return LambertPolicy(**options)
+    if name == "mpc":
+        from agent.games.lbg1.expert import LBG1Expert
+
+        return LBG1Expert(**options)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")
 
 

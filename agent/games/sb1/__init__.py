@@ -11,7 +11,8 @@ better).
 
 Baselines: `naive` (full throttle toward the blocking point), `predictive` (the replies' latest
 rule at every decision) and `lambert` (the pe1 Lambert-MPC aimed at the blocking point, arriving
-with the evader's velocity).
+with the evader's velocity); `mpc`, the expert (`agent.games.sb1.expert`: sampling MPC over the
+batched simulator, on the reward integral).
 """
 from __future__ import annotations
 
@@ -251,13 +252,17 @@ class LambertBlocker(LambertPolicy):
 
 
 def make_policy(name: str, **options: Any) -> Any:
-    """`naive`, `predictive` or `lambert` for sb1."""
+    """`naive`, `predictive`, `lambert` or `mpc` for sb1."""
     if name == "naive":
         return NaiveBlocker()
     if name == "predictive":
         return PredictivePolicy(fewshot(), observe=observe, **options)
     if name == "lambert":
         return LambertBlocker(**options)
+    if name == "mpc":
+        from agent.games.sb1.expert import SB1Expert
+
+        return SB1Expert(**options)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")
 
 
