@@ -44,10 +44,10 @@ def published(baseline: str) -> str:
     return f"{found[0]['avg']} avg (SpaceGym)"
 
 
-LBG1_LABELS = {"naive": "naive (full throttle at the Lady)",
+LBG1_LABELS = {"mpc": "the `mpc` expert (agent.games.lbg1.expert)", "naive": "naive (full throttle at the Lady)",
                "predictive": "predictive (the lbg1 few-shot rules, no model)",
                "lambert": "Lambert-MPC at the Lady (ignores the Guard)"}
-SB1_LABELS = {"naive": "naive (full throttle at the blocking point)",
+SB1_LABELS = {"mpc": "the `mpc` expert (agent.games.sb1.expert)", "naive": "naive (full throttle at the blocking point)",
               "predictive": "predictive (the sb1 few-shot rules, no model)",
               "lambert": "Lambert-MPC at the blocking point"}
 
@@ -96,14 +96,15 @@ def captures(flags: list[float], letter: str) -> str:
     return "" if n == 0 else f" {letter}" if n == len(flags) else f" {letter} {n}/{len(flags)}"
 
 
-def _game(prefix: str) -> tuple[dict, list[str]]:
-    spec = study(GAMES)
+def _game(prefix: str, name: str = GAMES) -> tuple[dict, list[str]]:
+    spec = study(name)
     return spec, [s for s in spec["scenarios"] if s.startswith(prefix)]
 
 
-def baselines_lbg1() -> str:
-    spec, scenarios = _game("lbg1_")
-    lines = _head(["baseline", *map(column, scenarios)])
+def baselines_lbg1(name: str = GAMES, first: str = "baseline") -> str:
+    """Lady-bandit-guard's table of study `name` (default: the baselines study)."""
+    spec, scenarios = _game("lbg1_", name)
+    lines = _head([first, *map(column, scenarios)])
     for name, rs in _subjects(spec, scenarios).items():
         score = by_scenario(rs, "weighted_score", scenarios)
         lady = by_scenario(rs, "closest_lady_bandit_approach", scenarios)
@@ -116,9 +117,10 @@ def baselines_lbg1() -> str:
     return "\n".join(lines)
 
 
-def baselines_sb1() -> str:
-    spec, scenarios = _game("sb1_")
-    lines = _head(["baseline", *map(column, scenarios)])
+def baselines_sb1(name: str = GAMES, first: str = "baseline") -> str:
+    """Sun-blocking's table of study `name` (default: the baselines study)."""
+    spec, scenarios = _game("sb1_", name)
+    lines = _head([first, *map(column, scenarios)])
     for name, rs in _subjects(spec, scenarios).items():
         score = by_scenario(rs, "weighted_score", scenarios)
         fuel = by_scenario(rs, "pursuer_fuel_usage", scenarios)
@@ -134,10 +136,14 @@ def fidelity() -> str:
     return f.format_table(f.interval_residuals(f.load_telemetry(f.TELEMETRY)))
 
 
+EXPERTS = "experts-lbg1-sb1"  # the experts beside the rules, every operator charged 1 s a decision
+
 TABLES: dict[str, Callable[[], str]] = {
     "baselines-pe1": baselines_pe1,
     "baselines-lbg1": baselines_lbg1,
     "baselines-sb1": baselines_sb1,
+    "experts-lbg1": lambda: baselines_lbg1(EXPERTS, "operator (charged 1 s a decision)"),
+    "experts-sb1": lambda: baselines_sb1(EXPERTS, "operator (charged 1 s a decision)"),
     "fidelity": fidelity,
 }
 
