@@ -20,7 +20,7 @@ def _score(values: list[float]) -> str:
     """A score with thousands separators: 34,298 (30,112 to 38,004); one decimal below 1,000."""
     m, lo, hi = mean_interval(values)
     digits = 0 if abs(m) >= 1000 else 1
-    if lo != lo or hi - lo < 0.5 * 10 ** -digits:
+    if lo != lo or f"{lo:,.{digits}f}" == f"{hi:,.{digits}f}":
         return f"{m:,.{digits}f}"
     return f"{m:,.{digits}f} ({lo:,.{digits}f} to {hi:,.{digits}f})"
 
