@@ -41,7 +41,13 @@ GROUPS = (
       {"p50_ms": 400.0}),
      ("tuned Qwen, merged", "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged", None, "fast", {"p50_ms": 400.0})),
     (("SmolLM2 untuned, compact prompt, Q4_1 (today's file)", "smollm2-135m", "compact", "fast", None),
-     ("the same on its Q4_0 file", "smollm2-135m-q4_0", "compact", "fast", {"speedup": 1.5, "note": "SmolLM2 only"})),
+     ("the same on its Q4_0 file", "smollm2-135m-q4_0", "compact", "fast", {"speedup": 1.5})),
+    (("Qwen2.5-Coder-0.5B untuned, compact prompt, Q4_K_M (today's file)", "qwen2.5-coder-0.5b", "compact", "fast", None),
+     ("the same on its Q4_0 file", "qwen2.5-coder-0.5b-q4_0", "compact", "fast", {"speedup": 1.5})),
+    # Gemma's Q4_0 file does not load under the on-board 2 GiB cap (the on-board study keeps its
+    # shipped file); the bench has no cap, so it measures what the file would buy
+    (("Gemma 3 270M untuned, compact prompt, Q4_K_M (today's file)", "gemma3-270m", "compact", "fast", None),
+     ("the same on its Q4_0 file (over the 2 GiB cap)", "gemma3-270m-q4_0", "compact", "fast", {"speedup": 1.5})),
 )
 # a row that is not today's path is bold (its label, p50 and ratio) when it is at least this much faster
 BOLD_SPEEDUP = 1.1

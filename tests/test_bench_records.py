@@ -45,7 +45,7 @@ DECISION_TABLE = """\
 | tuned Qwen2.5-Coder-0.5B, adapter (today's path) | 507 ms | 573 ms | 2.0 ms | 1 | - | 0 | <= 400 ms: not met |
 | **tuned Qwen, merged** | **420 ms** | 480 ms | 2.0 ms | **1.21x** | 40/48 | 0 | <= 400 ms: **not met, by 20 ms (5%)** |
 | SmolLM2 untuned, compact prompt, Q4_1 (today's file) | 901 ms | 1,059 ms | 5.4 ms | 1 | - | 0 | - |
-| **the same on its Q4_0 file** | **429 ms** | 550 ms | 5.2 ms | **2.10x** | 0/48 | 0 | >= 1.5x: **met** (SmolLM2 only) |"""
+| **the same on its Q4_0 file** | **429 ms** | 550 ms | 5.2 ms | **2.10x** | 0/48 | 0 | >= 1.5x: **met** |"""
 
 
 def _agent_rows() -> list[dict]:
