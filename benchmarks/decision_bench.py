@@ -12,7 +12,8 @@ the model's own evaluation (the constraint engine, templating, tokenising).
 - today's path: the tuned model as an adapter on its Q4_0 base, our constraint engine;
 - llguidance: the same, with llguidance's matcher in place of our engine (backends.llamacpp);
 - merged: the adapter merged into the weights (models.toml merge_from, backends.merge);
-- untuned on the compact prompt: the Q4_1 file the on-board comparison flies, and its Q4_0.
+- untuned on the compact prompt: each small model's shipped file (SmolLM2's Q4_1, Qwen 0.5B's and
+  Gemma's Q4_K_M) beside its Q4_0 file (which the on-board comparison flies where it loads).
 
     python -m benchmarks.decision_bench [--n 12] [--record results/bench/decision.json]
 
