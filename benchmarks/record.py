@@ -80,6 +80,7 @@ def write(path: str | os.PathLike, record: dict[str, Any]) -> Path:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a record is meant to be read (and committed)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

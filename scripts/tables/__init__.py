@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from . import baselines, finetune, games, headless, onboard, paper, speed
+from . import baselines, bench, finetune, games, headless, onboard, paper, speed
 
 TABLES: dict[str, Callable[[], str]] = {}
-for _module in (headless, baselines, games, onboard, finetune, speed, paper):
+for _module in (headless, baselines, bench, games, onboard, finetune, speed, paper):
     TABLES.update(_module.TABLES)
