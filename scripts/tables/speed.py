@@ -21,8 +21,9 @@ HEAD = ("| operator | seeds | E1 | E2 | E3 | E4 | avg (95% CI) | captured | deci
 
 
 def cell(folder: str, model: str) -> list[dict]:
-    """One model's records in results/<folder>."""
-    return cells(records(folder)).get(model, [])
+    """One model's records in results/<folder>, in seed order (the bootstrap's draws follow the
+    order of the values, so every table takes a cell's episodes in the same order)."""
+    return sorted(cells(records(folder)).get(model, []), key=lambda r: r["job"]["seed"])
 
 
 def row(label: str, rs: list[dict]) -> str:
@@ -42,10 +43,21 @@ def _difference(a: list[dict], b: list[dict]) -> str:
     return f"{d.difference:+.1f} m ({d.low:+.1f} to {d.high:+.1f}, p = {d.p_value:.2g})"
 
 
+QWEN_MERGED = "qwen2.5-coder-0.5b-q4_0-mpc-discrete-merged"
+QWEN_ADAPTER = "qwen2.5-coder-0.5b-q4_0-mpc-discrete"
+
+
 def merged_table() -> str:
-    merged, adapter = cell("finetune", MERGED), cell("finetune", ADAPTER)
-    return "\n".join([HEAD, row(f"`{ADAPTER}` (adapter)", adapter), row(f"`{MERGED}` (merged)", merged),
-                      "", f"- Merged - adapter: {_difference(merged, adapter)}"])
+    """Each tuned model as its adapter and merged, and merged - adapter (SmolLM2, then Qwen)."""
+    pairs = [("SmolLM2", ADAPTER, MERGED), ("Qwen", QWEN_ADAPTER, QWEN_MERGED)]
+    lines, diffs = [HEAD], [""]
+    for name, adapter, merged in pairs:
+        a, m = cell("finetune", adapter), cell("finetune", merged)
+        if not (a and m):
+            continue
+        lines += [row(f"`{adapter}` (adapter)", a), row(f"`{merged}` (merged)", m)]
+        diffs.append(f"- {name}, merged - adapter: {_difference(m, a)}")
+    return "\n".join(lines + diffs)
 
 
 def interval_table() -> str:
