@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -126,8 +127,9 @@ def fly(policy: str, scenario: str, seeds: int) -> dict[str, Any]:
             "cpu_p50_ms": float(np.percentile(c, 50)), "cpu_max_ms": float(c.max()), "decisions": len(w)}
 
 
-def run(seeds: int = 20, scenarios: tuple[str, ...] = SCENARIOS, policies: tuple[str, ...] = POLICIES) -> dict[str, Any]:
-    """Every policy on every scenario, pinned to one core; rows plus the load before and after."""
+def _pinned(fly_one: Callable[[str, str, int], dict[str, Any]], seeds: int, scenarios: tuple[str, ...],
+            policies: tuple[str, ...]) -> dict[str, Any]:
+    """`fly_one` for every policy on every scenario, pinned to one core; rows plus the load before and after."""
     pinned = hasattr(os, "sched_setaffinity")
     before_affinity = os.sched_getaffinity(0) if pinned else None
     if pinned:
@@ -135,12 +137,17 @@ def run(seeds: int = 20, scenarios: tuple[str, ...] = SCENARIOS, policies: tuple
     load = [os.getloadavg()[0]]
     start = time.perf_counter()
     try:
-        rows = [fly(p, s, seeds) for s in scenarios for p in policies]
+        rows = [fly_one(p, s, seeds) for s in scenarios for p in policies]
     finally:
         if pinned:
             os.sched_setaffinity(0, before_affinity)
     load.append(os.getloadavg()[0])
     return {"rows": rows, "load": load, "wall_s": time.perf_counter() - start, "one_core": pinned}
+
+
+def run(seeds: int = 20, scenarios: tuple[str, ...] = SCENARIOS, policies: tuple[str, ...] = POLICIES) -> dict[str, Any]:
+    """Every policy on every pe1 scenario, pinned to one core; rows plus the load before and after."""
+    return _pinned(fly, seeds, scenarios, policies)
 
 
 def target_met(r: dict[str, Any], others: list[dict[str, Any]]) -> bool:
@@ -259,19 +266,7 @@ def fly_game(policy: str, scenario: str, seeds: int) -> dict[str, Any]:
 
 def run_games(seeds: int = 5, scenarios: tuple[str, ...] = (), policies: tuple[str, ...] = GAME_POLICIES) -> dict[str, Any]:
     """`run` for lbg1 and sb1 scenarios (pinned to one core): rows of `fly_game`."""
-    pinned = hasattr(os, "sched_setaffinity")
-    before_affinity = os.sched_getaffinity(0) if pinned else None
-    if pinned:
-        os.sched_setaffinity(0, {min(before_affinity)})
-    load = [os.getloadavg()[0]]
-    start = time.perf_counter()
-    try:
-        rows = [fly_game(p, s, seeds) for s in scenarios for p in policies]
-    finally:
-        if pinned:
-            os.sched_setaffinity(0, before_affinity)
-    load.append(os.getloadavg()[0])
-    return {"rows": rows, "load": load, "wall_s": time.perf_counter() - start, "one_core": pinned}
+    return _pinned(fly_game, seeds, scenarios, policies)
 
 
 def format_games(out: dict[str, Any]) -> str:
