@@ -104,16 +104,25 @@ def table() -> str:
     return "\n".join(lines)
 
 
+#: the study's file -> the file its model ships as (studies/onboard-q4_1.toml flies the latter)
+CONTROLS = {"smollm2-135m-q4_0": "smollm2-135m", "qwen2.5-coder-0.5b-q4_0": "qwen2.5-coder-0.5b"}
+
+
 def control_table() -> str:
-    """SmolLM2 on its Q4_0 file (the study's) against its shipped Q4_1 file (studies/onboard-q4_1.toml):
-    the same cell, profile and seeds, each charged by its own cost model."""
+    """Each model on its Q4_0 file (the study's) against its shipped file (studies/onboard-q4_1.toml):
+    the same cell, profile and seeds, each charged by its own cost model; a pair is shown once both
+    have flown."""
     models = registry()
-    fast = _cells("onboard").get(("smollm2-135m-q4_0", 2.0), [])
-    shipped = _cells("onboard-q4_1").get(("smollm2-135m", 2.0), [])
-    lines = [HEAD, row(("smollm2-135m", 2.0), shipped, models), row(("smollm2-135m-q4_0", 2.0), fast, models)]
-    if _ca(fast) and _ca(shipped):
-        lines += ["", f"- Q4_0 - Q4_1: {difference(_ca(fast), _ca(shipped))}"]
-    return "\n".join(lines)
+    study_cells, control_cells = _cells("onboard"), _cells("onboard-q4_1")
+    lines, diffs = [HEAD], [""]
+    for fast, shipped in CONTROLS.items():
+        f, c = study_cells.get((fast, 2.0), []), control_cells.get((shipped, 2.0), [])
+        if not (_ca(f) and _ca(c)):
+            continue
+        lines += [row((shipped, 2.0), c, models), row((fast, 2.0), f, models)]
+        quant = models[shipped].get("quantisation", "shipped")
+        diffs.append(f"- `{fast}` - `{shipped}` (Q4_0 - {quant}): {difference(_ca(f), _ca(c))}")
+    return "\n".join(lines + diffs)
 
 
 def calibration_table() -> str:
