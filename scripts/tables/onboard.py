@@ -152,7 +152,7 @@ def calibration_table() -> str:
 
 def _rank(spec: dict, file: str) -> int:
     names = [m if isinstance(m, str) else m["name"] for m in spec["models"]]
-    names.insert(0, "smollm2-135m")  # the control's shipped file (studies/onboard-q4_1.toml) first
+    names = [*CONTROLS.values(), *names]  # the control's shipped files (studies/onboard-q4_1.toml) first
     stem = file.split("@")[0]
     return names.index(stem) if stem in names else len(names)
 
