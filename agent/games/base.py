@@ -11,7 +11,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight", "evader"]
+from agent.latency import Latency
+
+__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight", "evader", "LoopConditions"]
 
 #: the baselines every game names (`make_policy(name)`); a game may refuse one it has not
 POLICIES = ("naive", "predictive", "lambert", "mpc")
@@ -21,6 +23,36 @@ def evader(steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """pe1's layout (lbg1 and sb1 keep it): the target's position and velocity, columns 9:12 and 12:15
     of an (n, obs) batch of observations (own position and velocity are 3:6 and 6:9 in every game)."""
     return steps[:, 9:12], steps[:, 12:15]
+
+
+class LoopConditions:
+    """What the control loop tells an expert (each game's `mpc`) before and during an episode: the
+    scenario, the decision interval, the KSPDG step a command is flown in, the latency when it is
+    known in advance, and the command held until the expert's next answer acts. One copy for every
+    game's expert; each defines `set_scenario` and `default_latency`."""
+
+    default_latency: float
+
+    def set_scenario(self, name: str) -> None:  # pragma: no cover - each expert defines it
+        raise NotImplementedError
+
+    def set_episode(self, *, scenario: str, interval: float, latency: Any = None,
+                    action_duration: float | None = None) -> None:
+        """The control loop's conditions: scenario, decision interval, the length of the KSPDG steps
+        it flies a command in (None: one step per hold) and, when fixed, the latency.
+
+        A fixed latency (milliseconds) or "none" is known in advance; "measured" is not, and the
+        policy keeps the latency it was built with.
+        """
+        self.set_scenario(scenario)
+        self.interval = float(interval)
+        self.action_duration = action_duration
+        known = Latency.parse(latency).known_s  # "measured" and "calibrated": not known in advance
+        self.latency = self.default_latency if known is None else known
+
+    def hold(self, throttle: Any, ref_frame: int) -> None:
+        """Tell the policy which command is held until its next answer acts (DAgger: the student's)."""
+        self.previous = (np.asarray(throttle, dtype=float), int(ref_frame))
 
 
 @dataclass(frozen=True)

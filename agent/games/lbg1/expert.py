@@ -55,8 +55,8 @@ import numpy as np
 
 import sim
 from agent.decision import INERTIAL, Command, OperatorDecision
+from agent.games.base import LoopConditions
 from agent.games.pe1.mpc import _unit_directions
-from agent.latency import Latency
 from sim.lbg1 import kernel as K
 from sim.lbg1.env import OBS
 from sim.kepler import propagate
@@ -90,7 +90,7 @@ def home(obs: np.ndarray, hold: float = 5.0, avoid: float = 0.0, avoid_range: fl
     return thr / np.maximum(n, 1.0)
 
 
-class LBG1Expert:
+class LBG1Expert(LoopConditions):
     """Sampling MPC over `sim.make_vec` for lbg1; decisions take tens of milliseconds on one core."""
 
     name = "mpc"
@@ -121,18 +121,6 @@ class LBG1Expert:
     def set_scenario(self, name: str) -> None:
         sc = sim.lbg1.lookup(name)
         self.scenario, self.lady_guard, self._initial = sc.name, sc.lady_guard, sc.initial_orbits
-
-    def set_episode(self, *, scenario: str, interval: float, latency: Any = None,
-                    action_duration: float | None = None) -> None:
-        """The control loop's conditions (as `agent.games.pe1.mpc.MPCPolicy.set_episode`)."""
-        self.set_scenario(scenario)
-        self.interval = float(interval)
-        self.action_duration = action_duration
-        known = Latency.parse(latency).known_s
-        self.latency = self.default_latency if known is None else known
-
-    def hold(self, throttle: Any, ref_frame: int) -> None:
-        self.previous = (np.asarray(throttle, dtype=float), int(ref_frame))
 
     def reset(self) -> None:
         self.previous = (np.zeros(3), 0)

@@ -49,7 +49,7 @@ import numpy as np
 
 import sim
 from agent.decision import Command, OperatorDecision
-from agent.latency import Latency
+from agent.games.base import LoopConditions
 from sim import observation as ob
 
 # Look-ahead [s] and fuel weight [m/kg]; against E2's random evader shorter plans and less thrift
@@ -102,7 +102,7 @@ def hermite_min(p0: np.ndarray, w0: np.ndarray, p1: np.ndarray, w1: np.ndarray,
     return np.linalg.norm(best, axis=-1), _SAMPLES[k] + tau / h, np.sqrt(vv)
 
 
-class MPCPolicy:
+class MPCPolicy(LoopConditions):
     """Sampling MPC over `sim.make_vec`; decisions take a few milliseconds on one core."""
 
     name = "mpc"
@@ -144,24 +144,6 @@ class MPCPolicy:
         default = _RANDOM_FUEL_WEIGHT if random else _FUEL_WEIGHT
         self._fuel_weight = default if self.fuel_weight is None else self.fuel_weight
         self.scenario = name
-
-    def set_episode(self, *, scenario: str, interval: float, latency: Any = None,
-                    action_duration: float | None = None) -> None:
-        """The control loop's conditions: scenario, decision interval, the length of the KSPDG steps
-        it flies a command in (None: one step per hold) and, when fixed, the latency.
-
-        A fixed latency (milliseconds) or "none" is known in advance; "measured" is not, and the
-        policy keeps the latency it was built with.
-        """
-        self.set_scenario(scenario)
-        self.interval = float(interval)
-        self.action_duration = action_duration
-        known = Latency.parse(latency).known_s  # "measured" and "calibrated": not known in advance
-        self.latency = self.default_latency if known is None else known
-
-    def hold(self, throttle: Any, ref_frame: int) -> None:
-        """Tell the policy which command is held until its next answer acts (DAgger: the student's)."""
-        self.previous = (np.asarray(throttle, dtype=float), int(ref_frame))
 
     def reset(self) -> None:
         """A new episode: the command held before the first answer is a coast."""

@@ -40,8 +40,8 @@ import numpy as np
 
 import sim
 from agent.decision import INERTIAL, Command, OperatorDecision
+from agent.games.base import LoopConditions
 from agent.games.pe1.mpc import _unit_directions
-from agent.latency import Latency
 from sim import constants as C
 from sim.sb1.env import SUN, TARGET_VIEWING_DISTANCE
 
@@ -61,7 +61,7 @@ def station(obs: np.ndarray, hold: float = 5.0, brake: float = 0.4, top: float =
     return thr / np.maximum(n, 1.0)
 
 
-class SB1Expert:
+class SB1Expert(LoopConditions):
     """Sampling MPC over `sim.make_vec` for sb1; decisions take tens of milliseconds on one core."""
 
     name = "mpc"
@@ -85,18 +85,6 @@ class SB1Expert:
 
     def set_scenario(self, name: str) -> None:
         self.scenario = sim.sb1.lookup(name).name
-
-    def set_episode(self, *, scenario: str, interval: float, latency: Any = None,
-                    action_duration: float | None = None) -> None:
-        """The control loop's conditions (as `agent.games.pe1.mpc.MPCPolicy.set_episode`)."""
-        self.set_scenario(scenario)
-        self.interval = float(interval)
-        self.action_duration = action_duration
-        known = Latency.parse(latency).known_s
-        self.latency = self.default_latency if known is None else known
-
-    def hold(self, throttle: Any, ref_frame: int) -> None:
-        self.previous = (np.asarray(throttle, dtype=float), int(ref_frame))
 
     def reset(self) -> None:
         self.previous = (np.zeros(3), 0)
