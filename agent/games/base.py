@@ -13,7 +13,7 @@ import numpy as np
 
 from agent.latency import Latency
 
-__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight", "evader", "LoopConditions"]
+__all__ = ["Game", "Approach", "unit", "metric", "POLICIES", "vec", "tight", "evader", "LoopConditions", "burn_in_steps"]
 
 #: the baselines every game names (`make_policy(name)`); a game may refuse one it has not
 POLICIES = ("naive", "predictive", "lambert", "mpc")
@@ -23,6 +23,23 @@ def evader(steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """pe1's layout (lbg1 and sb1 keep it): the target's position and velocity, columns 9:12 and 12:15
     of an (n, obs) batch of observations (own position and velocity are 3:6 and 6:9 in every game)."""
     return steps[:, 9:12], steps[:, 12:15]
+
+
+def burn_in_steps(env: Any, act: dict[str, np.ndarray], throttle: np.ndarray, frame: int, seconds: float,
+                  step: float) -> Any:
+    """Fly every row of a batched env (`sim.make_vec`) on `throttle` in `frame` for `seconds`, in
+    KSPDG steps of at most `step` seconds (each converts an inertial throttle anew), reusing the
+    action arrays `act`; the last step's observation, or None when `seconds` is 0. The experts'
+    rollouts are made of these."""
+    act["burn_vec"][:, :3] = throttle
+    act["ref_frame"][:] = frame
+    done, obs = 0.0, None
+    while seconds - done > 1e-9:
+        chunk = min(step, seconds - done)
+        act["burn_vec"][:, 3] = chunk
+        obs = env.step(act)[0]
+        done += chunk
+    return obs
 
 
 class LoopConditions:

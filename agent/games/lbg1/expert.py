@@ -55,7 +55,7 @@ import numpy as np
 
 import sim
 from agent.decision import INERTIAL, Command, OperatorDecision
-from agent.games.base import LoopConditions
+from agent.games.base import LoopConditions, burn_in_steps
 from agent.games.pe1.mpc import _unit_directions
 from sim.lbg1 import kernel as K
 from sim.lbg1.env import OBS
@@ -223,14 +223,7 @@ class LBG1Expert(LoopConditions):
         act = {"burn_vec": np.zeros((rows, 4)), "ref_frame": zeros + 1, "vec_type": zeros}
 
         def burn(throttle: np.ndarray, frame: int, seconds: float, step: float) -> None:
-            act["burn_vec"][:, :3] = throttle
-            act["ref_frame"][:] = frame
-            done = 0.0
-            while seconds - done > 1e-9:
-                chunk = min(step, seconds - done)
-                act["burn_vec"][:, 3] = chunk
-                env.step(act)
-                done += chunk
+            burn_in_steps(env, act, throttle, frame, seconds, step)
 
         fine = self.action_duration or 0.4
         prev, frame = self.previous

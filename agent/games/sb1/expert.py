@@ -40,7 +40,7 @@ import numpy as np
 
 import sim
 from agent.decision import INERTIAL, Command, OperatorDecision
-from agent.games.base import LoopConditions
+from agent.games.base import LoopConditions, burn_in_steps
 from agent.games.pe1.mpc import _unit_directions
 from sim import constants as C
 from sim.sb1.env import SUN, TARGET_VIEWING_DISTANCE
@@ -116,14 +116,8 @@ class SB1Expert(LoopConditions):
 
         def burn(throttle: np.ndarray, frame: int, seconds: float, step: float) -> np.ndarray:
             nonlocal o
-            act["burn_vec"][:, :3] = throttle
-            act["ref_frame"][:] = frame
-            done = 0.0
-            while seconds - done > 1e-9:
-                chunk = min(step, seconds - done)
-                act["burn_vec"][:, 3] = chunk
-                o = env.step(act)[0]
-                done += chunk
+            got = burn_in_steps(env, act, throttle, frame, seconds, step)
+            o = o if got is None else got
             return o
 
         fine = self.action_duration or 0.4
